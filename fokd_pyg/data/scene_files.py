@@ -1,0 +1,106 @@
+"""Scenes on disk: one ``.npz`` per scene (no pickles), written atomically.
+
+``fokd data synth`` writes such a folder; :class:`SceneFiles` reads it back as a source.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import os
+import tempfile
+import zipfile
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from fokd_pyg.scene import LANE_EDGE_TYPES, Scene, SceneError
+
+__all__ = ["SceneFiles", "load_scene", "save_scene"]
+
+_ARRAYS = (
+    "positions",
+    "valid",
+    "agent_type",
+    "lane_start",
+    "lane_vector",
+    "lane_id",
+    "is_intersection",
+    "turn_direction",
+    "traffic_control",
+)
+
+
+def save_scene(path: str | os.PathLike[str], scene: Scene) -> Path:
+    """Write ``scene`` to ``path`` (``.npz``) via a temporary file and a rename."""
+    path = Path(path)
+    arrays: dict[str, np.ndarray] = {name: getattr(scene, name) for name in _ARRAYS}
+    for rel, edges in scene.lane_edges.items():
+        arrays[f"lane_edges_{rel}"] = edges
+    arrays["meta_int"] = np.array(
+        [scene.focal, -1 if scene.av is None else scene.av, scene.num_obs], np.int64
+    )
+    arrays["meta_dt"] = np.array(scene.dt, np.float64)
+    arrays["meta_str"] = np.array([str(scene.scene_id), scene.city])
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "wb") as f:
+            np.savez_compressed(f, **arrays)
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+    return path
+
+
+def load_scene(path: str | os.PathLike[str]) -> Scene:
+    """Read a scene written by :func:`save_scene`; errors name the file."""
+    path = Path(path)
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            d = {k: z[k] for k in z.files}
+    except (OSError, ValueError, zipfile.BadZipFile, EOFError) as exc:
+        raise SceneError(path.stem, "<file>", f"unreadable scene file: {exc}", str(path)) from exc
+    missing = [k for k in (*_ARRAYS, "meta_int", "meta_dt", "meta_str") if k not in d]
+    if missing:
+        raise SceneError(path.stem, missing[0], "missing from the scene file", str(path))
+    focal, av, num_obs = (int(v) for v in d["meta_int"])
+    edges = {rel: d[f"lane_edges_{rel}"] for rel in LANE_EDGE_TYPES if f"lane_edges_{rel}" in d}
+    return Scene(
+        scene_id=str(d["meta_str"][0]),
+        focal=focal,
+        av=None if av < 0 else av,
+        num_obs=num_obs,
+        dt=float(d["meta_dt"]),
+        city=str(d["meta_str"][1]),
+        lane_edges=edges,
+        source=str(path),
+        **{name: d[name] for name in _ARRAYS},
+    )
+
+
+class SceneFiles:
+    """A folder of ``*.npz`` scene files, sorted by name, as a scene source."""
+
+    def __init__(self, root: str | os.PathLike[str]) -> None:
+        self.root = Path(root)
+        if not self.root.is_dir():
+            raise FileNotFoundError(f"scene folder {self.root} does not exist")
+        self.files = sorted(self.root.glob("*.npz"))
+        if not self.files:
+            raise FileNotFoundError(f"no *.npz scene files in {self.root}")
+        self.name = f"scenes:{self.root}"
+
+    def __len__(self) -> int:
+        return len(self.files)
+
+    def __getitem__(self, index: int) -> Scene:
+        return load_scene(self.files[index]).validate()
+
+    def cache_key(self) -> dict[str, Any]:
+        digest = hashlib.sha1()
+        for f in self.files:
+            st = f.stat()
+            digest.update(f"{f.name}:{st.st_size}:{st.st_mtime_ns}".encode())
+        return {"source": "scenes", "root": str(self.root.resolve()), "files": digest.hexdigest()}
