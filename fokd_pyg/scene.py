@@ -159,7 +159,9 @@ class Scene:
         if valid.dtype != np.bool_:
             raise self.error("valid", f"expected bool, got {valid.dtype}")
         if not isinstance(self.num_obs, (int, np.integer)) or not 1 <= self.num_obs < t:
-            raise self.error("num_obs", f"must be in [1, {t - 1}] for {t} steps, got {self.num_obs}")
+            raise self.error(
+                "num_obs", f"must be in [1, {t - 1}] for {t} steps, got {self.num_obs}"
+            )
         bad = valid & ~np.isfinite(pos).all(axis=-1)
         if bad.any():
             a, s = np.argwhere(bad)[0]
@@ -208,9 +210,7 @@ class Scene:
                 raise self.error(name, f"non-finite value at segment {row}")
         zero = (self.lane_vector == 0).all(axis=1)
         if zero.any():
-            raise self.error(
-                "lane_vector", f"zero-length segment at index {int(np.argmax(zero))}"
-            )
+            raise self.error("lane_vector", f"zero-length segment at index {int(np.argmax(zero))}")
         for name, kind in (
             ("lane_id", "int"),
             ("is_intersection", "bool"),
