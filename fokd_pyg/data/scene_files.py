@@ -16,7 +16,7 @@ import numpy as np
 
 from fokd_pyg.scene import LANE_EDGE_TYPES, Scene, SceneError
 
-__all__ = ["SceneFiles", "load_scene", "save_scene"]
+__all__ = ["SceneFiles", "load_scene", "save_scene", "write_scenes"]
 
 _ARRAYS = (
     "positions",
@@ -104,3 +104,16 @@ class SceneFiles:
             st = f.stat()
             digest.update(f"{f.name}:{st.st_size}:{st.st_mtime_ns}".encode())
         return {"source": "scenes", "root": str(self.root.resolve()), "files": digest.hexdigest()}
+
+
+def write_scenes(source: Any, out: str | os.PathLike[str], progress: bool = True) -> list[Path]:
+    """Write every scene of ``source`` to ``out/<index>.npz`` (atomic per file), with a
+    progress bar; returns the paths."""
+    from tqdm.auto import tqdm
+
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    paths = []
+    for i in tqdm(range(len(source)), desc="writing scenes", disable=not progress, unit="scene"):
+        paths.append(save_scene(out / f"{i:06d}.npz", source[i]))
+    return paths

@@ -1,0 +1,54 @@
+"""HiVT's optimiser: AdamW with weight decay on weights of Linear / Conv / attention /
+recurrent layers only, and cosine annealing stepped per epoch."""
+
+from __future__ import annotations
+
+from torch import nn, optim
+
+__all__ = ["build_optimizer", "decay_groups"]
+
+_DECAY_MODULES = (
+    nn.Linear,
+    nn.Conv1d,
+    nn.Conv2d,
+    nn.Conv3d,
+    nn.MultiheadAttention,
+    nn.LSTM,
+    nn.LSTMCell,
+    nn.GRU,
+    nn.GRUCell,
+)
+
+
+def decay_groups(model: nn.Module) -> tuple[list[nn.Parameter], list[nn.Parameter]]:
+    """Split the trainable parameters into (with weight decay, without).
+
+    Decayed: parameters whose name contains ``weight`` in a Linear / Conv /
+    MultiheadAttention / LSTM / GRU module. Not decayed: biases, norms, embeddings,
+    learned tokens and everything else. Every trainable parameter lands in exactly one
+    group.
+    """
+    decay: dict[int, nn.Parameter] = {}
+    for module in model.modules():
+        if isinstance(module, _DECAY_MODULES):
+            for name, p in module.named_parameters(recurse=False):
+                if "weight" in name and p.requires_grad:
+                    decay[id(p)] = p
+    no_decay = [p for p in model.parameters() if p.requires_grad and id(p) not in decay]
+    return list(decay.values()), no_decay
+
+
+def build_optimizer(
+    model: nn.Module, lr: float = 5e-4, weight_decay: float = 1e-4, epochs: int = 64
+) -> tuple[optim.AdamW, optim.lr_scheduler.CosineAnnealingLR]:
+    """AdamW over :func:`decay_groups` and a per-epoch cosine schedule over ``epochs``."""
+    decay, no_decay = decay_groups(model)
+    optimizer = optim.AdamW(
+        [
+            {"params": decay, "weight_decay": weight_decay},
+            {"params": no_decay, "weight_decay": 0.0},
+        ],
+        lr=lr,
+    )
+    scheduler = optim.lr_scheduler.CosineAnnealingLR(optimizer, T_max=max(epochs, 1))
+    return optimizer, scheduler
