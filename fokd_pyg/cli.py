@@ -7,6 +7,7 @@ Run ``fokd --help`` or ``fokd COMMAND --help``. Every ``SOURCE`` is a spec of
 from __future__ import annotations
 
 import argparse
+import json
 import sys
 from collections.abc import Callable, Sequence
 from pathlib import Path
@@ -72,6 +73,7 @@ def _config_from_args(args: argparse.Namespace) -> Any:
         preprocess_workers=args.preprocess_workers,
         threads=args.threads,
         progress=not args.quiet,
+        model_kwargs=json.loads(args.model_kwargs),
     )
 
 
@@ -117,6 +119,9 @@ def _add_train_args(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--cache-dir", type=Path, default=Path(".cache/fokd"))
     parser.add_argument("--preprocess-workers", type=int, default=2)
     parser.add_argument("--threads", type=int, default=None, help="torch CPU threads")
+    parser.add_argument(
+        "--model-kwargs", default="{}", help="backbone arguments as JSON, e.g. '{\"dropout\": 0}'"
+    )
     parser.add_argument("--resume", action="store_true", help="continue from OUT/last.pt")
     parser.add_argument("--quiet", action="store_true")
 

@@ -1,0 +1,54 @@
+"""Tests for fokd_pyg/optim.py: HiVT's weight-decay split and the cosine schedule."""
+
+from __future__ import annotations
+
+import math
+
+import torch
+from torch import nn
+
+from fokd_pyg.optim import build_optimizer, decay_groups
+
+
+class _Net(nn.Module):
+    def __init__(self) -> None:
+        super().__init__()
+        self.lin = nn.Linear(3, 4)
+        self.norm = nn.LayerNorm(4)
+        self.emb = nn.Embedding(5, 4)
+        self.attn = nn.MultiheadAttention(4, 2)
+        self.gru = nn.GRU(4, 4)
+        self.token = nn.Parameter(torch.zeros(4))
+        self.frozen = nn.Linear(2, 2)
+        self.frozen.requires_grad_(False)
+
+
+def test_decay_split_matches_hivt() -> None:
+    net = _Net()
+    decay, no_decay = decay_groups(net)
+    names = {id(p): n for n, p in net.named_parameters()}
+    assert sorted(names[id(p)] for p in decay) == sorted(
+        [
+            "lin.weight",
+            "attn.in_proj_weight",
+            "attn.out_proj.weight",
+            "gru.weight_ih_l0",
+            "gru.weight_hh_l0",
+        ]
+    )
+    assert "token" in {names[id(p)] for p in no_decay}
+    assert "emb.weight" in {names[id(p)] for p in no_decay}
+    assert "norm.weight" in {names[id(p)] for p in no_decay}
+    trainable = [p for p in net.parameters() if p.requires_grad]
+    assert len(decay) + len(no_decay) == len(trainable)
+
+
+def test_cosine_schedule_per_epoch() -> None:
+    optimizer, scheduler = build_optimizer(_Net(), lr=1.0, weight_decay=0.1, epochs=4)
+    assert [g["weight_decay"] for g in optimizer.param_groups] == [0.1, 0.0]
+    lrs = []
+    for _ in range(4):
+        lrs.append(optimizer.param_groups[0]["lr"])
+        scheduler.step()
+    expected = [0.5 * (1 + math.cos(math.pi * e / 4)) for e in range(4)]
+    assert all(math.isclose(a, b, rel_tol=1e-9) for a, b in zip(lrs, expected))

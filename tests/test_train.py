@@ -1,0 +1,150 @@
+"""Tests for fokd_pyg/train.py: resume, logs, checkpoints, and DDP against one process."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+import fokd_pyg.train as train_module
+from fokd_pyg.checkpoint import load_checkpoint
+from fokd_pyg.data.scene_files import save_scene
+from fokd_pyg.scene import Scene
+from fokd_pyg.train import TrainConfig, load_trained, train
+
+
+def write_scenes(folder: Path, count: int, agents: int = 5, seed: int = 0) -> str:
+    """Fully observed random scenes with a fixed number of agents (equal per-rank loss
+    normalisers, so that DDP and one process must agree)."""
+    rng = np.random.default_rng(seed)
+    for i in range(count):
+        vel = rng.normal(size=(agents, 1, 2))
+        pos = np.cumsum(np.repeat(vel, 50, axis=1) + 0.1 * rng.normal(size=(agents, 50, 2)), 1)
+        lanes = 30
+        save_scene(
+            folder / f"{i:04d}.npz",
+            Scene(
+                scene_id=f"r{i}",
+                positions=(pos + rng.uniform(-20, 20, (agents, 1, 2))).astype(np.float32),
+                valid=np.ones((agents, 50), bool),
+                agent_type=np.zeros(agents, np.int64),
+                focal=0,
+                num_obs=20,
+                lane_start=rng.uniform(-40, 40, (lanes, 2)).astype(np.float32),
+                lane_vector=rng.normal(size=(lanes, 2)).astype(np.float32),
+                lane_id=np.arange(lanes) // 5,
+                is_intersection=np.zeros(lanes, bool),
+                turn_direction=np.zeros(lanes, np.int64),
+                traffic_control=np.zeros(lanes, bool),
+            ),
+        )
+    return f"scenes:{folder}"
+
+
+def config(tmp_path: Path, data: str, **kw: object) -> TrainConfig:
+    base = dict(
+        backbone="track-mlp",
+        input="map",
+        data=data,
+        val_data=data,
+        out=str(tmp_path / "run"),
+        epochs=3,
+        batch_size=4,
+        cache_dir=str(tmp_path / "cache"),
+        progress=False,
+        model_kwargs={"dropout": 0.2, "embed_dim": 16},
+    )
+    base.update(kw)
+    return TrainConfig(**base)  # type: ignore[arg-type]
+
+
+def test_training_logs_checkpoints_and_learns(tmp_path: Path) -> None:
+    data = write_scenes(tmp_path / "scenes", 16)
+    cfg = config(tmp_path, data, epochs=4, lr=5e-3)
+    record = train(cfg)
+    lines = [json.loads(x) for x in (tmp_path / "run" / "log.jsonl").read_text().splitlines()]
+    assert [r["epoch"] for r in lines] == [0, 1, 2, 3]
+    assert lines[-1]["train/loss"] < lines[0]["train/loss"]
+    assert {"val/minADE_6", "val/minFDE_6", "val/MR_6", "val/brier-minFDE_6"} <= set(record)
+    # cosine annealing over the run: the learning rate falls every epoch
+    lrs = [r["lr"] for r in lines]
+    assert lrs[0] == pytest.approx(5e-3) and all(a > b for a, b in zip(lrs, lrs[1:]))
+    model, loaded = load_trained(tmp_path / "run" / "last.pt")
+    assert loaded.backbone == "track-mlp" and not model.training
+    assert not list(tmp_path.joinpath("run").glob("*.tmp"))
+
+
+class _Interrupt(Exception):
+    pass
+
+
+def test_resume_continues_bit_for_bit(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    data = write_scenes(tmp_path / "scenes", 12)
+    straight = config(tmp_path, data, out=str(tmp_path / "straight"))
+    train(straight)
+    reference = load_checkpoint(tmp_path / "straight" / "last.pt")
+
+    saves = []
+    real_save = train_module.save_checkpoint
+
+    def save_then_crash(path, payload):  # type: ignore[no-untyped-def]
+        real_save(path, payload)
+        saves.append(payload["epoch"])
+        if len(saves) == 2:
+            raise _Interrupt
+
+    interrupted = config(tmp_path, data, out=str(tmp_path / "resumed"))
+    monkeypatch.setattr(train_module, "save_checkpoint", save_then_crash)
+    with pytest.raises(_Interrupt):
+        train(interrupted)
+    monkeypatch.setattr(train_module, "save_checkpoint", real_save)
+    train(interrupted, resume=True)
+    resumed = load_checkpoint(tmp_path / "resumed" / "last.pt")
+    assert resumed["epoch"] == reference["epoch"] == 2
+    for key, value in reference["model"].items():
+        assert torch.equal(resumed["model"][key], value), key
+    assert resumed["record"]["train/loss"] == reference["record"]["train/loss"]
+
+
+def test_resume_without_checkpoint_names_the_file(tmp_path: Path) -> None:
+    data = write_scenes(tmp_path / "scenes", 4)
+    with pytest.raises(FileNotFoundError, match="last.pt"):
+        train(config(tmp_path, data), resume=True)
+
+
+def _cli(args: list[str], env: dict[str, str], launcher: list[str] | None = None) -> None:
+    cmd = [*(launcher or [sys.executable, "-m"]), "fokd_pyg.cli", "train", *args]
+    result = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=300)
+    assert result.returncode == 0, result.stdout[-2000:] + result.stderr[-4000:]
+
+
+def test_two_process_ddp_equals_one_process(tmp_path: Path) -> None:
+    data = write_scenes(tmp_path / "scenes", 16)
+    env = {**os.environ, "OMP_NUM_THREADS": "1"}
+    common = [
+        "--backbone", "track-mlp", "--data", data, "--epochs", "2", "--quiet",
+        "--cache-dir", str(tmp_path / "cache"), "--preprocess-workers", "0",
+        "--val-data", data, "--threads", "1",
+    ]  # fmt: skip
+    # dropout off: the two runs draw different dropout masks otherwise
+    common += ["--model-kwargs", json.dumps({"dropout": 0.0, "embed_dim": 16})]
+    _cli([*common, "--out", str(tmp_path / "one"), "--batch-size", "8"], env)
+    launcher = [sys.executable, "-m", "torch.distributed.run", "--nproc_per_node", "2",
+                "--master_port", "29517", "-m"]  # fmt: skip
+    _cli([*common, "--out", str(tmp_path / "two"), "--batch-size", "4"], env, launcher)
+    one = load_checkpoint(tmp_path / "one" / "last.pt")
+    two = load_checkpoint(tmp_path / "two" / "last.pt")
+    # Adam divides by the gradient's running RMS: a parameter whose gradient is ~0 (the
+    # mode-logit bias: the softmax is shift-invariant) moves by float noise, up to a
+    # fraction of one step (lr 5e-4). Everything else agrees far closer.
+    for key, value in one["model"].items():
+        torch.testing.assert_close(two["model"][key], value, atol=2.5e-4, rtol=1e-4)
+    assert two["record"]["train/loss"] == pytest.approx(one["record"]["train/loss"], rel=1e-5)
+    for key in ("val/minADE_6", "val/minFDE_6", "val/MR_6"):
+        assert two["record"][key] == pytest.approx(one["record"][key], rel=1e-4, abs=1e-5)
