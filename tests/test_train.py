@@ -6,45 +6,17 @@ import json
 import os
 import subprocess
 import sys
+from collections.abc import Callable
 from pathlib import Path
 
-import numpy as np
 import pytest
 import torch
 
 import fokd_pyg.train as train_module
 from fokd_pyg.checkpoint import load_checkpoint
-from fokd_pyg.data.scene_files import save_scene
-from fokd_pyg.scene import Scene
 from fokd_pyg.train import TrainConfig, load_trained, train
 
-
-def write_scenes(folder: Path, count: int, agents: int = 5, seed: int = 0) -> str:
-    """Fully observed random scenes with a fixed number of agents (equal per-rank loss
-    normalisers, so that DDP and one process must agree)."""
-    rng = np.random.default_rng(seed)
-    for i in range(count):
-        vel = rng.normal(size=(agents, 1, 2))
-        pos = np.cumsum(np.repeat(vel, 50, axis=1) + 0.1 * rng.normal(size=(agents, 50, 2)), 1)
-        lanes = 30
-        save_scene(
-            folder / f"{i:04d}.npz",
-            Scene(
-                scene_id=f"r{i}",
-                positions=(pos + rng.uniform(-20, 20, (agents, 1, 2))).astype(np.float32),
-                valid=np.ones((agents, 50), bool),
-                agent_type=np.zeros(agents, np.int64),
-                focal=0,
-                num_obs=20,
-                lane_start=rng.uniform(-40, 40, (lanes, 2)).astype(np.float32),
-                lane_vector=rng.normal(size=(lanes, 2)).astype(np.float32),
-                lane_id=np.arange(lanes) // 5,
-                is_intersection=np.zeros(lanes, bool),
-                turn_direction=np.zeros(lanes, np.int64),
-                traffic_control=np.zeros(lanes, bool),
-            ),
-        )
-    return f"scenes:{folder}"
+SceneFolder = Callable[..., str]
 
 
 def config(tmp_path: Path, data: str, **kw: object) -> TrainConfig:
@@ -64,8 +36,8 @@ def config(tmp_path: Path, data: str, **kw: object) -> TrainConfig:
     return TrainConfig(**base)  # type: ignore[arg-type]
 
 
-def test_training_logs_checkpoints_and_learns(tmp_path: Path) -> None:
-    data = write_scenes(tmp_path / "scenes", 16)
+def test_training_logs_checkpoints_and_learns(tmp_path: Path, scene_folder: SceneFolder) -> None:
+    data = scene_folder(tmp_path / "scenes", 16)
     cfg = config(tmp_path, data, epochs=4, lr=5e-3)
     record = train(cfg)
     lines = [json.loads(x) for x in (tmp_path / "run" / "log.jsonl").read_text().splitlines()]
@@ -84,8 +56,10 @@ class _Interrupt(Exception):
     pass
 
 
-def test_resume_continues_bit_for_bit(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
-    data = write_scenes(tmp_path / "scenes", 12)
+def test_resume_continues_bit_for_bit(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, scene_folder: SceneFolder
+) -> None:
+    data = scene_folder(tmp_path / "scenes", 12)
     straight = config(tmp_path, data, out=str(tmp_path / "straight"))
     train(straight)
     reference = load_checkpoint(tmp_path / "straight" / "last.pt")
@@ -112,8 +86,10 @@ def test_resume_continues_bit_for_bit(tmp_path: Path, monkeypatch: pytest.Monkey
     assert resumed["record"]["train/loss"] == reference["record"]["train/loss"]
 
 
-def test_resume_without_checkpoint_names_the_file(tmp_path: Path) -> None:
-    data = write_scenes(tmp_path / "scenes", 4)
+def test_resume_without_checkpoint_names_the_file(
+    tmp_path: Path, scene_folder: SceneFolder
+) -> None:
+    data = scene_folder(tmp_path / "scenes", 4)
     with pytest.raises(FileNotFoundError, match="last.pt"):
         train(config(tmp_path, data), resume=True)
 
@@ -124,8 +100,8 @@ def _cli(args: list[str], env: dict[str, str], launcher: list[str] | None = None
     assert result.returncode == 0, result.stdout[-2000:] + result.stderr[-4000:]
 
 
-def test_two_process_ddp_equals_one_process(tmp_path: Path) -> None:
-    data = write_scenes(tmp_path / "scenes", 16)
+def test_two_process_ddp_equals_one_process(tmp_path: Path, scene_folder: SceneFolder) -> None:
+    data = scene_folder(tmp_path / "scenes", 16)
     env = {**os.environ, "OMP_NUM_THREADS": "1"}
     common = [
         "--backbone", "track-mlp", "--data", data, "--epochs", "2", "--quiet",

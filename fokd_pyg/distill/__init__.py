@@ -1,0 +1,38 @@
+"""Distillation from a map-based teacher into a mapless student (FOKD).
+
+* :mod:`~fokd_pyg.distill.feature`: variational feature KD per named tap;
+* :mod:`~fokd_pyg.distill.output`: output KD, every student mode against the teacher's;
+* :mod:`~fokd_pyg.distill.schedule`: epoch schedules of ``lambda_fd`` / ``lambda_od``;
+* :mod:`~fokd_pyg.distill.distiller`: the :class:`Distiller` tying them to two models.
+"""
+
+from __future__ import annotations
+
+from fokd_pyg.distill.distiller import DEFAULT_FEATURE_TAPS, Distiller, TeacherOutputs
+from fokd_pyg.distill.feature import FeatureDistillation, Projector, VarianceHead
+from fokd_pyg.distill.output import AdjustedScaleHead, OutputDistillation
+from fokd_pyg.distill.schedule import (
+    Constant,
+    Schedule,
+    StepDecay,
+    hivt_defaults,
+    parse_schedule,
+    vectornet_defaults,
+)
+
+__all__ = [
+    "AdjustedScaleHead",
+    "Constant",
+    "DEFAULT_FEATURE_TAPS",
+    "Distiller",
+    "FeatureDistillation",
+    "OutputDistillation",
+    "Projector",
+    "Schedule",
+    "StepDecay",
+    "TeacherOutputs",
+    "VarianceHead",
+    "hivt_defaults",
+    "parse_schedule",
+    "vectornet_defaults",
+]

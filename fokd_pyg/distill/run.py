@@ -1,0 +1,177 @@
+"""``fokd distill``: train a mapless student with a trained map-based teacher.
+
+:func:`distill` loads the teacher checkpoint, builds the student (same backbone and
+arguments, mapless input), a :class:`~fokd_pyg.distill.Distiller` sized by one dry
+forward, and trains it with :func:`fokd_pyg.train.train`. With ``cache_teacher`` the
+teacher's taps and outputs are computed once (:mod:`fokd_pyg.distill.teacher_cache`),
+so that an epoch costs about a mapless epoch. The checkpoint's ``model`` is the bare
+student: ``fokd eval`` reads it like any mapless model.
+"""
+
+from __future__ import annotations
+
+import copy
+import hashlib
+import json
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any
+
+import torch
+import torch.distributed as dist
+from torch import Tensor, nn
+from torch.utils.data import Subset
+from torch_geometric.loader import DataLoader
+
+from fokd_pyg.distill.distiller import DEFAULT_FEATURE_TAPS, Distiller
+from fokd_pyg.distill.schedule import Constant, parse_schedule
+from fokd_pyg.distill.teacher_cache import (
+    TeacherAnnotated,
+    build_teacher_cache,
+    file_digest,
+    teacher_outputs_from_batch,
+)
+from fokd_pyg.train import TrainConfig, build_model, load_trained, train
+
+__all__ = ["DistillObjective", "DistillOptions", "distill"]
+
+
+@dataclass
+class DistillOptions:
+    """What ``fokd distill`` adds to a training configuration.
+
+    Attributes:
+        teacher: Path of the teacher's checkpoint (``fokd train --input map``).
+        taps: Feature taps to distil (None: the teacher's ``distill_taps`` attribute,
+            else :data:`~fokd_pyg.distill.distiller.DEFAULT_FEATURE_TAPS`).
+        lambda_fd: Feature-KD weight schedule spec (see :mod:`fokd_pyg.distill.schedule`).
+        lambda_od: Output-KD weight schedule spec.
+        decay: False keeps both weights at their epoch-0 values (the "without decay"
+            ablation).
+        feature_kd / output_kd / variational: Switch the terms (ablations).
+        cache_teacher: Precompute the teacher once (on disk under the cache folder).
+        num_samples: Teacher samples per mode and step for output KD.
+        tau: Mode cross-entropy temperature.
+    """
+
+    teacher: str
+    taps: list[str] | None = None
+    lambda_fd: str = "hivt-fd"
+    lambda_od: str = "hivt-od"
+    decay: bool = True
+    feature_kd: bool = True
+    output_kd: bool = True
+    variational: bool = True
+    cache_teacher: bool = False
+    num_samples: int = 1
+    tau: float = 0.5
+
+
+class DistillObjective(nn.Module):
+    """A :class:`Distiller` as a training objective, reading a teacher cache when the
+    batches carry one."""
+
+    def __init__(self, distiller: Distiller, cache: dict[str, Any] | None = None) -> None:
+        super().__init__()
+        self.distiller = distiller
+        self._cache = cache  # {"path": Path, "key": dict} when the teacher is cached
+        self.cached = False
+
+    @property
+    def predictor(self) -> nn.Module:
+        return self.distiller.student
+
+    def prepare_dataset(self, dataset: Any, progress: bool = True) -> Any:
+        """Attach the teacher cache to ``dataset`` (rank 0 builds it, others wait)."""
+        if self._cache is None:
+            return dataset
+        teacher = self.distiller.teacher
+        assert teacher is not None
+        args = (teacher, dataset, list(self.distiller.feature_taps), self._cache["path"])
+        device = next(teacher.parameters()).device
+        if dist.is_initialized() and dist.get_rank() != 0:
+            dist.barrier()
+            cache = build_teacher_cache(*args, self._cache["key"], device=device, progress=False)
+        else:
+            cache = build_teacher_cache(*args, self._cache["key"], device=device, progress=progress)
+            if dist.is_initialized():
+                dist.barrier()
+        self.cached = True
+        return TeacherAnnotated(dataset, cache)
+
+    def forward(self, batch: Any, epoch: int = 0) -> dict[str, Tensor]:
+        teacher = None
+        if self.cached:
+            teacher = teacher_outputs_from_batch(batch, self.distiller.feature_taps)
+        return self.distiller(batch, epoch, teacher_outputs=teacher)
+
+
+def _schedules(options: DistillOptions) -> tuple[Any, Any]:
+    fd, od = parse_schedule(options.lambda_fd), parse_schedule(options.lambda_od)
+    if not options.decay:
+        fd, od = Constant(fd(0)), Constant(od(0))
+    return fd, od
+
+
+def _dataset_key(dataset: Any) -> Any:
+    base, subset = dataset, None
+    if isinstance(dataset, Subset):
+        base = dataset.dataset
+        subset = hashlib.sha1(json.dumps(list(dataset.indices)).encode()).hexdigest()
+    return {"dataset": getattr(base, "key", repr(base)), "n": len(dataset), "subset": subset}
+
+
+def student_config(config: TrainConfig, teacher_config: TrainConfig) -> TrainConfig:
+    """``config`` with the teacher's backbone, modes and arguments and mapless input."""
+    out = copy.deepcopy(config)
+    out.backbone = teacher_config.backbone
+    out.num_modes = teacher_config.num_modes
+    out.model_kwargs = {**teacher_config.model_kwargs, **config.model_kwargs}
+    out.input = "mapless"
+    return out
+
+
+def distill(config: TrainConfig, options: DistillOptions, resume: bool = False) -> dict[str, Any]:
+    """Distil the teacher of ``options`` into a mapless student trained by ``config``."""
+    teacher, teacher_config = load_trained(options.teacher, config.device)
+    if teacher_config.input != "map":
+        raise ValueError(
+            f"teacher checkpoint {options.teacher} is a {teacher_config.input} model; "
+            "a teacher must be map-based (fokd train --input map)"
+        )
+    config = student_config(config, teacher_config)
+    config.distill = asdict(options)
+    fd, od = _schedules(options)
+
+    def factory(cfg: TrainConfig, train_set: Any) -> nn.Module:
+        student = build_model(cfg)
+        taps = options.taps or list(getattr(teacher, "distill_taps", DEFAULT_FEATURE_TAPS))
+        example = next(iter(DataLoader(train_set, batch_size=min(4, len(train_set)))))
+        distiller = Distiller.from_example(
+            teacher,
+            student,
+            example.to(config.device),
+            feature_taps=taps if options.feature_kd else (),
+            feature_kd=options.feature_kd,
+            output_kd=options.output_kd,
+            variational=options.variational,
+            lambda_fd=fd,
+            lambda_od=od,
+            num_samples=options.num_samples,
+            tau=options.tau,
+        )
+        cache = None
+        if options.cache_teacher:
+            key = {
+                "version": 1,
+                "teacher": file_digest(options.teacher),
+                "data": _dataset_key(train_set),
+                "taps": list(distiller.feature_taps),
+                "dtype": "float16",
+            }
+            digest = hashlib.sha1(json.dumps(key, sort_keys=True).encode()).hexdigest()[:12]
+            cache = {"path": Path(cfg.cache_dir) / "teacher" / f"{digest}.pt", "key": key}
+        return DistillObjective(distiller, cache)
+
+    torch.manual_seed(config.seed)
+    return train(config, factory, resume=resume)
