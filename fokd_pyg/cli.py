@@ -56,7 +56,7 @@ def _config_from_args(args: argparse.Namespace) -> Any:
 
     return TrainConfig(
         backbone=args.backbone,
-        input=args.input,
+        input=getattr(args, "input", "mapless"),
         data=args.data,
         val_data=args.val_data,
         out=str(args.out),
@@ -81,6 +81,47 @@ def _train(args: argparse.Namespace) -> int:
     from fokd_pyg.train import train
 
     train(_config_from_args(args), resume=args.resume)
+    return 0
+
+
+def _distill(args: argparse.Namespace) -> int:
+    from fokd_pyg.distill.run import DistillOptions, distill
+
+    config = _config_from_args(args)
+    config.input = "mapless"
+    options = DistillOptions(
+        teacher=str(args.teacher),
+        taps=[t for t in args.taps.split(",") if t] if args.taps else None,
+        lambda_fd=args.lambda_fd,
+        lambda_od=args.lambda_od,
+        decay=not args.no_decay,
+        feature_kd=not args.no_feature_kd,
+        output_kd=not args.no_output_kd,
+        variational=not args.no_variational,
+        cache_teacher=args.cache_teacher,
+        num_samples=args.num_samples,
+    )
+    distill(config, options, resume=args.resume)
+    return 0
+
+
+def _plot_predictions(args: argparse.Namespace) -> int:
+    from fokd_pyg.data.registry import open_source
+    from fokd_pyg.predict import focal_prediction, run_name
+    from fokd_pyg.train import load_trained
+    from fokd_pyg.viz import plot_predictions
+
+    source = open_source(args.source)
+    scene = source[args.index]
+    predictions = {}
+    for ckpt in args.ckpt:
+        model, config = load_trained(ckpt)
+        name = run_name(config)
+        while name in predictions:
+            name += "'"
+        predictions[name] = focal_prediction(model, scene, config)
+    out = plot_predictions(scene, predictions, args.out, extent=args.extent)
+    print(f"wrote {out}")
     return 0
 
 
@@ -131,6 +172,23 @@ def _add_train(sub: argparse._SubParsersAction) -> None:
     _add_train_args(train)
     train.add_argument("--input", choices=["map", "mapless"], default="map")
     train.set_defaults(func=_train)
+    dst = sub.add_parser("distill", help="train a mapless student with a map-based teacher")
+    _add_train_args(dst)
+    dst.add_argument("--teacher", required=True, type=Path, help="teacher checkpoint")
+    dst.add_argument("--lambda-fd", default="hivt-fd", help="schedule, e.g. 10,0.1@10")
+    dst.add_argument("--lambda-od", default="hivt-od", help="schedule, e.g. 1,0.1@10")
+    dst.add_argument("--no-decay", action="store_true", help="constant weights")
+    dst.add_argument("--no-feature-kd", action="store_true")
+    dst.add_argument("--no-output-kd", action="store_true")
+    dst.add_argument("--no-variational", action="store_true", help="plain L2 feature KD")
+    dst.add_argument(
+        "--taps",
+        default=None,
+        help="features to distil (default: the backbone's, HiVT: agent,map,fusion,global)",
+    )
+    dst.add_argument("--num-samples", type=int, default=1, help="teacher samples for KD")
+    dst.add_argument("--cache-teacher", action="store_true", help="precompute the teacher")
+    dst.set_defaults(func=_distill)
     ev = sub.add_parser("eval", help="minADE/minFDE/MR/brier-minFDE of checkpoints")
     ev.add_argument("--ckpt", action="append", required=True, help="checkpoint (repeatable)")
     ev.add_argument("--data", required=True)
@@ -176,6 +234,13 @@ def _add_plot(sub: argparse._SubParsersAction) -> None:
     scene.add_argument("--out", required=True, type=Path)
     scene.add_argument("--extent", type=float, default=60.0, help="half-width in metres")
     scene.set_defaults(func=_plot_scene)
+    pred = psub.add_parser("predictions", help="several models' predictions side by side")
+    pred.add_argument("source")
+    pred.add_argument("--ckpt", action="append", required=True, help="checkpoint (repeatable)")
+    pred.add_argument("--index", type=int, default=0)
+    pred.add_argument("--out", required=True, type=Path)
+    pred.add_argument("--extent", type=float, default=50.0)
+    pred.set_defaults(func=_plot_predictions)
 
 
 def build_parser() -> argparse.ArgumentParser:

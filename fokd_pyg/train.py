@@ -70,6 +70,7 @@ class TrainConfig:
     progress: bool = True
     shuffle: bool = True
     model_kwargs: dict[str, Any] = field(default_factory=dict)
+    distill: dict[str, Any] | None = None
 
 
 def seed_everything(seed: int) -> None:
@@ -163,7 +164,9 @@ def train(
     Args:
         config: The run's configuration.
         objective_factory: ``(config, train_dataset) -> objective`` (default: the
-            backbone's own loss via :class:`PredictionObjective`).
+            backbone's own loss via :class:`PredictionObjective`). An objective with a
+            ``prepare_dataset(dataset, progress) -> dataset`` method may wrap the
+            training set (the teacher cache does).
         resume: Continue from ``config.out/last.pt``.
     """
     if config.threads:
@@ -194,6 +197,9 @@ def _train(
         objective: nn.Module = PredictionObjective(build_model(config))
     else:
         objective = objective_factory(config, train_set)
+    prepare = getattr(objective, "prepare_dataset", None)
+    if prepare is not None:  # e.g. attach a teacher cache
+        train_set = prepare(train_set, progress)
     objective.to(ranks.device)
     optimizer, scheduler = build_optimizer(objective, config.lr, config.weight_decay, config.epochs)
     start_epoch, record = 0, {}
@@ -238,7 +244,7 @@ def _train(
             count += 1
             for key, value in losses.items():
                 sums[key] = sums.get(key, 0.0) + float(value.detach())
-            bar.set_postfix(loss=f"{float(losses['loss']):.3f}")
+            bar.set_postfix(loss=f"{sums['loss'] / count:.3f}")
         lr = optimizer.param_groups[0]["lr"]
         scheduler.step()
         record = {"epoch": epoch, "lr": lr, **_mean_logs(sums, max(count, 1), ranks)}

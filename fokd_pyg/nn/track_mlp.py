@@ -61,6 +61,8 @@ class TrackMLP(nn.Module):
     """
 
     output_distribution = "laplace"
+    #: Taps the distiller matches by default.
+    distill_taps = ("agent", "map", "fusion")
 
     def __init__(
         self,
