@@ -1,14 +1,11 @@
 """Distillation efficacy: teacher vs. mapless baseline vs. FOKD student, same budget.
 
 For each seed it trains a map-based teacher, a mapless baseline and a FOKD student
-(distilled from that teacher) with the same epochs, batch size and seed, evaluates all
-three on the validation source (focal agents, K = 6) and reports, per metric,
-
-    gap closed = (mapless - FOKD) / (mapless - teacher).
-
+(distilled from that teacher, teacher cached) with the same epochs, batch size and seed,
+evaluates all three on the validation source (focal agents, K = 6) and reports, per
+metric, ``gap closed = (mapless - FOKD) / (mapless - teacher)`` on the seed means.
 ``--ablations`` adds FOKD variants (feature KD only, output KD only, without variational
-reweighting, without decay). Results go to
-``benchmarks/results/distill_efficacy_<backbone>_<data>.json``.
+reweighting, without decay). Results: ``benchmarks/results/distill_efficacy_<tag>.json``.
 
     python benchmarks/distill_efficacy.py --backbone hivt-64 \
         --data synthetic:scenes=2000 --val-data synthetic:scenes=500,seed=1000 --epochs 8
@@ -23,87 +20,13 @@ import json
 import re
 import statistics
 import time
-from dataclasses import asdict
 from pathlib import Path
 
-from torch_geometric.loader import DataLoader
-
-from fokd_pyg.distill.run import DistillOptions, distill
-from fokd_pyg.evaluate import evaluate, format_metrics
-from fokd_pyg.train import TrainConfig, load_dataset, load_trained, train
+from fokd_pyg.evaluate import format_metrics
+from fokd_pyg.experiment import ABLATIONS, compare, gap_closed
+from fokd_pyg.train import TrainConfig
 
 RESULTS = Path(__file__).parent / "results"
-ABLATIONS = {
-    "FOKD": {},
-    "FOKD feature-only": {"output_kd": False},
-    "FOKD output-only": {"feature_kd": False},
-    "FOKD no-VR": {"variational": False},
-    "FOKD no-decay": {"decay": False},
-}
-
-
-def gap_closed(teacher: dict, mapless: dict, student: dict) -> dict[str, float | None]:
-    """Per metric ``(mapless - student) / (mapless - teacher)`` (None when no gap)."""
-    out: dict[str, float | None] = {}
-    for key in teacher:
-        gap = mapless[key] - teacher[key]
-        out[key] = (mapless[key] - student[key]) / gap if abs(gap) > 1e-12 else None
-    return out
-
-
-def run_seed(seed: int, args: argparse.Namespace, root: Path) -> dict:
-    base = TrainConfig(
-        backbone=args.backbone,
-        data=args.data,
-        epochs=args.epochs,
-        batch_size=args.batch_size,
-        seed=seed,
-        device=args.device,
-        limit=args.limit,
-        cache_dir=args.cache_dir,
-        preprocess_workers=args.workers,
-        threads=args.threads,
-        progress=not args.quiet,
-    )
-    runs: dict[str, dict] = {}
-
-    def timed(name: str, fn) -> Path:  # type: ignore[no-untyped-def]
-        out = root / f"seed{seed}" / re.sub(r"\W+", "-", name.lower())
-        start = time.perf_counter()
-        fn(out)
-        runs[name] = {"seconds": time.perf_counter() - start, "ckpt": str(out / "last.pt")}
-        print(f"[seed {seed}] {name}: {runs[name]['seconds']:.0f} s", flush=True)
-        return out / "last.pt"
-
-    def trained(input: str):  # type: ignore[no-untyped-def]
-        return lambda out: train(TrainConfig(**{**asdict(base), "input": input, "out": str(out)}))
-
-    teacher = timed("teacher", trained("map"))
-    timed("mapless", trained("mapless"))
-    variants = ABLATIONS if args.ablations else {"FOKD": {}}
-    for name, flags in variants.items():
-        options = DistillOptions(
-            teacher=str(teacher),
-            lambda_fd=args.lambda_fd,
-            lambda_od=args.lambda_od,
-            cache_teacher=not args.live_teacher,
-            **flags,
-        )
-        timed(
-            name,
-            lambda out, o=options: distill(TrainConfig(**{**asdict(base), "out": str(out)}), o),
-        )
-    val_config = TrainConfig(cache_dir=args.cache_dir, preprocess_workers=args.workers)
-    val = load_dataset(args.val_data, val_config, args.val_limit, progress=not args.quiet)
-    loader = DataLoader(val, batch_size=32)
-    for run in runs.values():
-        model, _ = load_trained(run["ckpt"], args.device)
-        run["metrics"] = evaluate(model, loader, device=args.device)
-    teacher_m, mapless_m = runs["teacher"]["metrics"], runs["mapless"]["metrics"]
-    for name, run in runs.items():
-        if name.startswith("FOKD"):
-            run["gap_closed"] = gap_closed(teacher_m, mapless_m, run["metrics"])
-    return runs
 
 
 def main() -> None:
@@ -116,8 +39,8 @@ def main() -> None:
     parser.add_argument("--seeds", default="0", help="comma-separated, e.g. 0,1,2")
     parser.add_argument("--limit", type=int, default=None, help="first N training scenes")
     parser.add_argument("--val-limit", type=int, default=None)
-    parser.add_argument("--lambda-fd", default="hivt-fd")
-    parser.add_argument("--lambda-od", default="hivt-od")
+    parser.add_argument("--lambda-fd", default=None, help="default: the backbone's preset")
+    parser.add_argument("--lambda-od", default=None)
     parser.add_argument("--ablations", action="store_true")
     parser.add_argument("--live-teacher", action="store_true", help="no teacher cache")
     parser.add_argument("--device", default="cpu", choices=["cpu", "cuda"])
@@ -125,13 +48,42 @@ def main() -> None:
     parser.add_argument("--workers", type=int, default=2, help="preprocessing workers")
     parser.add_argument("--cache-dir", default=".cache/fokd")
     parser.add_argument("--runs", type=Path, default=Path("runs/efficacy"))
+    parser.add_argument("--tag", default=None, help="results file tag")
     parser.add_argument("--quiet", action="store_true")
     args = parser.parse_args()
-    tag = re.sub(r"[^A-Za-z0-9]+", "-", f"{args.backbone}_{args.data.split(':')[0]}").strip("-")
-    root = args.runs / tag
+    tag = args.tag or re.sub(
+        r"[^A-Za-z0-9]+", "-", f"{args.backbone}_{args.data.split(':')[0]}"
+    ).strip("-")
+    options = {"cache_teacher": not args.live_teacher}
+    for key in ("lambda_fd", "lambda_od"):
+        if getattr(args, key) is not None:
+            options[key] = getattr(args, key)
     start = time.perf_counter()
     seeds = [int(s) for s in args.seeds.split(",") if s]
-    per_seed = {seed: run_seed(seed, args, root) for seed in seeds}
+    per_seed = {}
+    for seed in seeds:
+        base = TrainConfig(
+            backbone=args.backbone,
+            data=args.data,
+            epochs=args.epochs,
+            batch_size=args.batch_size,
+            seed=seed,
+            device=args.device,
+            limit=args.limit,
+            cache_dir=args.cache_dir,
+            preprocess_workers=args.workers,
+            threads=args.threads,
+            progress=not args.quiet,
+        )
+        per_seed[seed] = compare(
+            base,
+            args.val_data,
+            args.runs / tag / f"seed{seed}",
+            ABLATIONS if args.ablations else None,
+            options,
+            args.val_limit,
+            log=lambda text, s=seed: print(f"[seed {s}] {text}", flush=True),
+        )
     names = list(per_seed[seeds[0]])
     table = {
         name: {
@@ -140,22 +92,20 @@ def main() -> None:
         }
         for name in names
     }
-    print(f"\n{args.backbone} on {args.data} -> {args.val_data}, {args.epochs} epochs, "
-          f"seeds {seeds}")  # fmt: skip
+    print(f"\n{args.backbone}: {args.data} -> {args.val_data}, {args.epochs} epochs, seeds {seeds}")
     print(format_metrics(table))
     closed = {}
-    for name in names:
-        if name.startswith("FOKD"):
-            closed[name] = gap_closed(table["teacher"], table["mapless"], table[name])
-            shown = ", ".join(
-                f"{k} {v * 100:.0f} %" if v is not None else f"{k} n/a"
-                for k, v in closed[name].items()
-            )
-            print(f"gap closed by {name}: {shown}")
+    for name in names[2:]:
+        closed[name] = gap_closed(table["teacher"], table["mapless"], table[name])
+        shown = ", ".join(
+            f"{k} {v * 100:.0f} %" if v is not None else f"{k} n/a" for k, v in closed[name].items()
+        )
+        print(f"gap closed by {name}: {shown}")
+    wall = time.perf_counter() - start
     result = {
-        "config": vars(args) | {"runs": str(args.runs)},
+        "config": {k: str(v) if isinstance(v, Path) else v for k, v in vars(args).items()},
         "seeds": seeds,
-        "wall_seconds": time.perf_counter() - start,
+        "wall_seconds": wall,
         "mean": table,
         "gap_closed": closed,
         "per_seed": {str(k): v for k, v in per_seed.items()},
@@ -163,9 +113,9 @@ def main() -> None:
     RESULTS.mkdir(parents=True, exist_ok=True)
     out = RESULTS / f"distill_efficacy_{tag}.json"
     tmp = out.with_suffix(".tmp")
-    tmp.write_text(json.dumps(result, indent=2, default=str))
+    tmp.write_text(json.dumps(result, indent=2))
     tmp.replace(out)
-    print(f"wrote {out} ({result['wall_seconds'] / 60:.1f} min)")
+    print(f"wrote {out} ({wall / 60:.1f} min)")
 
 
 if __name__ == "__main__":

@@ -175,8 +175,10 @@ def _add_train(sub: argparse._SubParsersAction) -> None:
     dst = sub.add_parser("distill", help="train a mapless student with a map-based teacher")
     _add_train_args(dst)
     dst.add_argument("--teacher", required=True, type=Path, help="teacher checkpoint")
-    dst.add_argument("--lambda-fd", default="hivt-fd", help="schedule, e.g. 10,0.1@10")
-    dst.add_argument("--lambda-od", default="hivt-od", help="schedule, e.g. 1,0.1@10")
+    dst.add_argument(
+        "--lambda-fd", default=None, help="schedule, e.g. 10,0.1@10 (default: the backbone's)"
+    )
+    dst.add_argument("--lambda-od", default=None, help="schedule, e.g. 1,0.1@10,0.01@20")
     dst.add_argument("--no-decay", action="store_true", help="constant weights")
     dst.add_argument("--no-feature-kd", action="store_true")
     dst.add_argument("--no-output-kd", action="store_true")
@@ -204,7 +206,9 @@ def _add_train(sub: argparse._SubParsersAction) -> None:
 def _demo(args: argparse.Namespace) -> int:
     from fokd_pyg.demo import run_demo
 
-    run_demo(Path(args.out), scenes=args.scenes, seed=args.seed, quick=args.quick)
+    run_demo(
+        Path(args.out), scenes=args.scenes, seed=args.seed, quick=args.quick, epochs=args.epochs
+    )
     return 0
 
 
@@ -256,6 +260,7 @@ def build_parser() -> argparse.ArgumentParser:
     demo.add_argument("--out", type=Path, default=Path("runs/demo"))
     demo.add_argument("--scenes", type=int, default=None, help="scenes in the demo town")
     demo.add_argument("--seed", type=int, default=0)
+    demo.add_argument("--epochs", type=int, default=None, help="epochs per model")
     demo.add_argument("--quick", action="store_true", help="a tiny version for smoke tests")
     demo.set_defaults(func=_demo)
     return parser

@@ -44,8 +44,10 @@ class DistillOptions:
         teacher: Path of the teacher's checkpoint (``fokd train --input map``).
         taps: Feature taps to distil (None: the teacher's ``distill_taps`` attribute,
             else :data:`~fokd_pyg.distill.distiller.DEFAULT_FEATURE_TAPS`).
-        lambda_fd: Feature-KD weight schedule spec (see :mod:`fokd_pyg.distill.schedule`).
-        lambda_od: Output-KD weight schedule spec.
+        lambda_fd: Feature-KD weight schedule spec (see :mod:`fokd_pyg.distill.schedule`);
+            None: the teacher's ``distill_schedules[0]`` attribute, else ``"hivt-fd"``.
+        lambda_od: Output-KD weight schedule spec (None: ``distill_schedules[1]``, else
+            ``"hivt-od"``).
         decay: False keeps both weights at their epoch-0 values (the "without decay"
             ablation).
         feature_kd / output_kd / variational: Switch the terms (ablations).
@@ -56,8 +58,8 @@ class DistillOptions:
 
     teacher: str
     taps: list[str] | None = None
-    lambda_fd: str = "hivt-fd"
-    lambda_od: str = "hivt-od"
+    lambda_fd: str | None = None
+    lambda_od: str | None = None
     decay: bool = True
     feature_kd: bool = True
     output_kd: bool = True
@@ -106,8 +108,10 @@ class DistillObjective(nn.Module):
         return self.distiller(batch, epoch, teacher_outputs=teacher)
 
 
-def _schedules(options: DistillOptions) -> tuple[Any, Any]:
-    fd, od = parse_schedule(options.lambda_fd), parse_schedule(options.lambda_od)
+def _schedules(options: DistillOptions, teacher: nn.Module) -> tuple[Any, Any]:
+    default_fd, default_od = getattr(teacher, "distill_schedules", ("hivt-fd", "hivt-od"))
+    fd = parse_schedule(options.lambda_fd or default_fd)
+    od = parse_schedule(options.lambda_od or default_od)
     if not options.decay:
         fd, od = Constant(fd(0)), Constant(od(0))
     return fd, od
@@ -141,7 +145,7 @@ def distill(config: TrainConfig, options: DistillOptions, resume: bool = False) 
         )
     config = student_config(config, teacher_config)
     config.distill = asdict(options)
-    fd, od = _schedules(options)
+    fd, od = _schedules(options, teacher)
 
     def factory(cfg: TrainConfig, train_set: Any) -> nn.Module:
         student = build_model(cfg)
