@@ -1,0 +1,91 @@
+"""Tests for fokd_pyg/cli.py: every command on small data, end to end."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from pathlib import Path
+
+import pytest
+import torch
+
+from fokd_pyg.checkpoint import load_checkpoint
+from fokd_pyg.cli import main
+from fokd_pyg.nn.registry import build_backbone
+
+FAST = ["--quiet", "--preprocess-workers", "0", "--batch-size", "4", "--epochs", "1"]
+
+
+def test_data_synth_stats_and_plot(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
+    out = tmp_path / "town"
+    assert (
+        main(["data", "synth", "--out", str(out), "--scenes", "6", "--seed", "3", "--quiet"]) == 0
+    )
+    assert len(list(out.glob("*.npz"))) == 6
+    assert main(["data", "stats", str(out), "--quiet"]) == 0
+    printed = capsys.readouterr().out
+    assert "6 scenes" in printed and "cv_minFDE_1" in printed and "oracle_minFDE_1" in printed
+    png = tmp_path / "scene.png"
+    assert main(["plot", "scene", f"scenes:{out}", "--index", "2", "--out", str(png)]) == 0
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    with pytest.raises(SystemExit, match="out of range"):
+        main(["plot", "scene", str(out), "--index", "6", "--out", str(png)])
+
+
+def test_unknown_source_is_a_clear_error() -> None:
+    with pytest.raises(ValueError, match="unknown data source 'nowhere:x'"):
+        main(["data", "stats", "nowhere:x"])
+
+
+def test_train_distill_eval_and_plot_predictions(
+    tmp_path: Path, scene_folder: Callable[..., str], capsys: pytest.CaptureFixture
+) -> None:
+    data = scene_folder(tmp_path / "scenes", 8, agents=4)
+    cache = ["--cache-dir", str(tmp_path / "cache")]
+    common = ["--backbone", "track-mlp", "--data", data, *FAST, *cache]
+    teacher = tmp_path / "teacher"
+    assert main(["train", *common, "--input", "map", "--out", str(teacher)]) == 0
+    assert main(["train", *common, "--input", "mapless", "--out", str(tmp_path / "base")]) == 0
+    student = tmp_path / "fokd"
+    args = ["distill", *common, "--teacher", str(teacher / "last.pt"), "--out", str(student)]
+    assert main([*args, "--cache-teacher", "--no-variational", "--lambda-fd", "2,0.5@1"]) == 0
+    ckpt = load_checkpoint(student / "last.pt")
+    assert ckpt["config"]["input"] == "mapless"
+    assert ckpt["config"]["distill"]["variational"] is False
+    # the exported student is exactly a mapless network: same keys and shapes
+    plain = build_backbone("track-mlp", "mapless", embed_dim=32).state_dict()
+    assert {k: v.shape for k, v in ckpt["model"].items()} == {k: v.shape for k, v in plain.items()}
+    assert any(k.startswith("distiller.feature_kd") for k in ckpt["objective"])
+    capsys.readouterr()
+    ckpts = [teacher / "last.pt", tmp_path / "base" / "last.pt", student / "last.pt"]
+    eval_args = ["eval", "--data", data, "--quiet", *cache]
+    assert main([*eval_args, *(x for c in ckpts for x in ("--ckpt", str(c)))]) == 0
+    table = capsys.readouterr().out
+    assert "minFDE_6" in table and "fokd/last.pt" in table and "teacher/last.pt" in table
+    png = tmp_path / "pred.png"
+    plot = ["plot", "predictions", data, "--index", "1", "--out", str(png)]
+    assert main([*plot, *(x for c in ckpts for x in ("--ckpt", str(c)))]) == 0
+    assert png.stat().st_size > 10_000
+
+
+def test_distill_refuses_a_mapless_teacher(
+    tmp_path: Path, scene_folder: Callable[..., str]
+) -> None:
+    data = scene_folder(tmp_path / "scenes", 4, agents=3)
+    common = ["--backbone", "track-mlp", "--data", data, *FAST]
+    common += ["--cache-dir", str(tmp_path / "cache")]
+    assert main(["train", *common, "--input", "mapless", "--out", str(tmp_path / "m")]) == 0
+    teacher = str(tmp_path / "m" / "last.pt")
+    with pytest.raises(ValueError, match="must be map-based"):
+        main(["distill", *common, "--teacher", teacher, "--out", str(tmp_path / "s")])
+
+
+def test_teacher_refuses_a_mapless_batch() -> None:
+    from torch_geometric.loader import DataLoader
+
+    from fokd_pyg.data.synthetic import SyntheticTown
+    from fokd_pyg.graph import build_graph, mapless
+
+    graph = mapless(build_graph(SyntheticTown(scenes=2)[0]))
+    model = build_backbone("track-mlp", "map")
+    with pytest.raises(ValueError, match="'lane'"), torch.no_grad():
+        model(next(iter(DataLoader([graph], batch_size=1))))
