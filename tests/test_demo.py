@@ -13,7 +13,8 @@ def test_quick_demo_trains_three_models_and_plots(tmp_path: Path) -> None:
     assert stats["oracle_minFDE_1"] < stats["cv_minFDE_1"]
     assert set(result["metrics"]) == {"teacher", "mapless", "FOKD"}
     for metrics in result["metrics"].values():
-        assert metrics["minADE_6"] <= metrics["minFDE_6"] + 1e-6
+        assert all(value >= 0.0 for value in metrics.values())
+        assert metrics["brier-minFDE_6"] >= metrics["minFDE_6"]
         assert 0.0 <= metrics["MR_6"] <= 1.0
     assert set(result["gap_closed"]) == set(result["metrics"]["FOKD"])
     for plot in result["plots"]:
