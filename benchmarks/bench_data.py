@@ -1,0 +1,194 @@
+"""Data benchmark: synthetic scenes per second and Scene -> HeteroData graphs per second.
+
+Single process, one thread. Two measurements, each with a baseline from the same run:
+
+* **Synthetic scenes/s**: ``SyntheticTown`` scenes generated per second once the road
+  networks are built (their one-off build time is reported apart). Target >= 200/s.
+* **Graph building**: ``build_graph`` on synthetic scenes of about 20 agents and 1,000
+  lane segments, median milliseconds per scene. Target <= 2 ms (the official HiVT
+  preprocessing takes about 35 ms per Argoverse scene here, ANCHORS.md). Baseline: a
+  naive reference that builds the same lane->agent and proxy->agent radius edges with a
+  Python loop over agents and segments; the run checks both give the same edges and
+  prints the speed ratio.
+
+Wall-clock and CPU (process) times are both recorded: on a shared machine the CPU
+time is the steadier figure. Results go to ``benchmarks/results/data.json``.
+
+    .venv/bin/python benchmarks/bench_data.py
+    .venv/bin/python benchmarks/bench_data.py --scenes 100 --quick
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import statistics
+import tempfile
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from fokd_pyg.data.synthetic import SyntheticTown
+from fokd_pyg.graph import build_graph, scene_frame
+from fokd_pyg.scene import Scene
+
+RESULTS = Path(__file__).resolve().parent / "results" / "data.json"
+HIVT_PREPROCESS_MS = 35.0
+
+
+def _timed(fn: Any, repeats: int) -> tuple[float, float]:
+    """Best wall and best CPU seconds of ``repeats`` calls of ``fn``."""
+    wall, cpu = [], []
+    for _ in range(repeats):
+        w, c = time.perf_counter(), time.process_time()
+        fn()
+        wall.append(time.perf_counter() - w)
+        cpu.append(time.process_time() - c)
+    return min(wall), min(cpu)
+
+
+def naive_radius_edges(scene: Scene, radius: float = 50.0) -> tuple[set, set]:
+    """Reference: (lane, agent) and (proxy, agent) pairs closer than ``radius``, with a
+    Python loop over agents and nodes (scene frame, same rules as :func:`build_graph`)."""
+    origin, theta = scene_frame(scene)
+    c, s = np.cos(theta), np.sin(theta)
+    rot = np.array([[c, s], [-s, c]])
+    cur = scene.num_obs - 1
+    keep = [i for i in range(scene.num_agents) if scene.valid[i, : scene.num_obs].any()]
+    agents = [(k, rot @ (scene.positions[i, cur] - origin)) for k, i in enumerate(keep)]
+    agents = [(k, p) for k, p in agents if scene.valid[keep[k], cur]]
+    lanes = [rot @ (p - origin) for p in scene.lane_start.astype(np.float64)]
+    lane_edges = set()
+    for k, p in agents:
+        for j, q in enumerate(lanes):
+            if (q[0] - p[0]) ** 2 + (q[1] - p[1]) ** 2 < radius * radius:
+                lane_edges.add((j, k))
+    proxies = []
+    for k, i in enumerate(keep):
+        for t in range(1, scene.num_obs):
+            if scene.valid[i, t] and scene.valid[i, t - 1]:
+                proxies.append((k, rot @ (scene.positions[i, t - 1] - origin)))
+    proxy_edges = set()
+    for k, p in agents:
+        for j, (owner, q) in enumerate(proxies):
+            if owner != k and (q[0] - p[0]) ** 2 + (q[1] - p[1]) ** 2 < radius * radius:
+                proxy_edges.add((j, k))
+    return lane_edges, proxy_edges
+
+
+def _graph_scenes(count: int) -> list[Scene]:
+    """Synthetic scenes nearest to 20 agents and 1,000 lane segments."""
+    pool = SyntheticTown(scenes=400, seed=11)
+    scenes = [pool[i] for i in range(len(pool))]
+    cost = [abs(s.num_agents - 20) / 20 + abs(s.num_lanes - 1000) / 1000 for s in scenes]
+    return [scenes[i] for i in np.argsort(cost)[:count]]
+
+
+def bench_synthetic(num: int, repeats: int) -> dict[str, Any]:
+    town = SyntheticTown(scenes=num, seed=0)
+    w, c = time.perf_counter(), time.process_time()
+    for t in range(town.towns):
+        town.town(t)
+    build = {"wall_s": time.perf_counter() - w, "cpu_s": time.process_time() - c}
+    wall, cpu = _timed(lambda: [town[i] for i in range(num)], repeats)
+    av2 = SyntheticTown(scenes=num, seed=0, timing="av2")
+    av2._towns = town._towns  # same road networks: same seed
+    wall2, cpu2 = _timed(lambda: [av2[i] for i in range(num)], 1)
+    return {
+        "scenes": num,
+        "towns": town.towns,
+        "town_build_s": build,
+        "av1_scenes_per_s_wall": num / wall,
+        "av1_scenes_per_s_cpu": num / cpu,
+        "av2_scenes_per_s_wall": num / wall2,
+        "av2_scenes_per_s_cpu": num / cpu2,
+        "target_scenes_per_s": 200,
+    }
+
+
+def bench_graphs(count: int, repeats: int) -> dict[str, Any]:
+    scenes = _graph_scenes(count)
+    per_scene, per_scene_cpu = [], []
+    for scene in scenes:
+        wall, cpu = _timed(lambda s=scene: build_graph(s), repeats)
+        per_scene.append(wall)
+        per_scene_cpu.append(cpu)
+    naive = []
+    for scene in scenes[: max(1, count // 4)]:
+        graph = build_graph(scene, prune_lanes=False)
+        ref_lane, ref_proxy = naive_radius_edges(scene)
+        lane = {tuple(e) for e in graph["lane", "to", "agent"].edge_index.T.tolist()}
+        proxy = {tuple(e) for e in graph["proxy", "to", "agent"].edge_index.T.tolist()}
+        if lane != ref_lane or proxy != ref_proxy:
+            raise AssertionError(f"{scene.scene_id}: naive edges differ from build_graph")
+        naive.append(_timed(lambda s=scene: naive_radius_edges(s), 1)[0])
+    ms = statistics.median(per_scene) * 1e3
+    naive_ms = statistics.median(naive) * 1e3
+    return {
+        "scenes": len(scenes),
+        "agents_mean": float(np.mean([s.num_agents for s in scenes])),
+        "lane_segments_mean": float(np.mean([s.num_lanes for s in scenes])),
+        "build_graph_ms_median_wall": ms,
+        "build_graph_ms_median_cpu": statistics.median(per_scene_cpu) * 1e3,
+        "graphs_per_s": 1e3 / ms,
+        "naive_loop_edges_ms_median": naive_ms,
+        "speedup_vs_naive_loop": naive_ms / ms,
+        "speedup_vs_hivt_preprocessing_35ms": HIVT_PREPROCESS_MS / ms,
+        "target_ms": 2.0,
+    }
+
+
+def _write(path: Path, payload: dict[str, Any]) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "w") as f:
+            json.dump(payload, f, indent=2)
+            f.write("\n")
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--scenes", type=int, default=300, help="synthetic scenes per round")
+    parser.add_argument("--graphs", type=int, default=40, help="scenes for graph building")
+    parser.add_argument("--quick", action="store_true", help="one round instead of three")
+    parser.add_argument("--out", type=Path, default=RESULTS)
+    args = parser.parse_args()
+    torch.set_num_threads(1)
+    repeats = 1 if args.quick else 3
+    load = os.getloadavg()[0] if hasattr(os, "getloadavg") else None
+    synth = bench_synthetic(args.scenes, repeats)
+    graphs = bench_graphs(args.graphs, 3 if args.quick else 7)
+    payload = {
+        "machine": {"platform": platform.platform(), "cpus": os.cpu_count(), "load_1min": load},
+        "synthetic": synth,
+        "graph_building": graphs,
+    }
+    _write(args.out, payload)
+    print(
+        f"synthetic scenes/s (av1): {synth['av1_scenes_per_s_wall']:.0f} wall, "
+        f"{synth['av1_scenes_per_s_cpu']:.0f} cpu (target 200); av2: "
+        f"{synth['av2_scenes_per_s_wall']:.0f} wall; towns built in "
+        f"{synth['town_build_s']['wall_s']:.2f} s"
+    )
+    print(
+        f"build_graph ({graphs['agents_mean']:.0f} agents, {graphs['lane_segments_mean']:.0f} "
+        f"lane segments): {graphs['build_graph_ms_median_wall']:.2f} ms median "
+        f"(target 2 ms); naive loop edges {graphs['naive_loop_edges_ms_median']:.1f} ms -> "
+        f"x{graphs['speedup_vs_naive_loop']:.0f}; vs HiVT preprocessing 35 ms -> "
+        f"x{graphs['speedup_vs_hivt_preprocessing_35ms']:.0f}"
+    )
+    print(f"written {args.out}")
+
+
+if __name__ == "__main__":
+    main()
