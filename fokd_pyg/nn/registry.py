@@ -42,6 +42,7 @@ class BackboneSpec:
 BACKBONES: dict[str, BackboneSpec] = {
     "hivt-64": BackboneSpec("fokd_pyg.nn.hivt", "HiVT", {"embed_dim": 64}),
     "hivt-128": BackboneSpec("fokd_pyg.nn.hivt", "HiVT", {"embed_dim": 128}),
+    "vectornet": BackboneSpec("fokd_pyg.nn.vectornet", "VectorNet", {"embed_dim": 64}),
     "track-mlp": BackboneSpec("fokd_pyg.nn.track_mlp", "TrackMLP"),
 }
 
