@@ -1,0 +1,389 @@
+"""A PyG dataset over any :class:`SceneSource`, with an on-disk cache of built graphs.
+
+:class:`SceneGraphDataset` subclasses :class:`torch_geometric.data.Dataset` (so
+``torch_geometric.loader.DataLoader``, ``index_select``, ``shuffle`` and ``transform``
+work as usual) and returns :class:`~fokd_pyg.graph.SceneGraph` s.
+
+Cache layout: ``root/<source name>-<hash>/`` where ``hash`` is the first 12 hex digits of
+the SHA-1 of ``json({source: source.cache_key(), graph: build_graph arguments, schema:
+SCHEMA_VERSION})`` (keys sorted); the
+``build_graph`` arguments include its defaults, so changing a parameter, a default or the
+schema gives a new folder and a stale cache is never read. The folder holds
+
+* ``shard-NNNNN.pt``: ``shard_size`` consecutive graphs (256 by default, so Argoverse 1
+  mini train is 14 files). A shard is a plain dict written by ``torch.save`` and read by
+  ``torch.load(weights_only=True)``: for every (store, attribute) the graphs' tensors are
+  concatenated along their PyG ``__cat_dim__`` with offsets ``ptr [n + 1]`` (a few hundred
+  tensors per shard instead of tens of thousands, which is what makes loading fast);
+  int64 tensors whose values fit are stored (on disk and in memory) as int32 and widened
+  per graph on access; tensors that cannot be concatenated are kept one per graph;
+  strings and ints stay lists;
+* ``manifest.json``: the hashed key, the graph count and every shard's range, byte size
+  and SHA-1.
+
+Both are written to a temporary file in the folder and moved into place with
+``os.replace``. On open every shard is read, checked against the manifest and decoded; a
+missing, truncated, corrupt or mismatching shard is rebuilt with a warning naming the
+file (a bad or stale manifest rebuilds the whole cache). All graphs then stay in memory
+(Argoverse 1 mini train: 381 MB on disk, about 390 MB resident, reopened with checksums
+in about 1 s, ``ds[i]`` under 1 ms), so shuffled access never touches the disk;
+``mmap=True`` maps them instead (reopened in 0.15 s), for caches larger than memory.
+``ds[i]`` slices a graph out as fresh tensors: a model that mutates its input cannot
+corrupt the cache.
+
+Building (``workers > 0``) runs a ``concurrent.futures`` process pool (a worker that
+dies raises instead of hanging), each worker building whole shards. Workers start from a
+``forkserver`` that has imported this module (``spawn`` where there is none): the server
+pays the torch import once per Python process, later pools start in milliseconds. The
+source must be picklable (it may drop big arrays in ``__getstate__`` and reload them);
+the parent's ``sys.path`` goes with it. Not ``fork``: a forked child that enters an
+OpenMP region after the parent ran a multi-threaded torch op (here: ``min`` of a large
+shard tensor) hangs in libgomp, and the fix DataLoader uses, one thread per worker, is
+not this library's call to make. If a scene fails, the error propagates (a source's
+:class:`~fokd_pyg.scene.SceneError` names the scene and its file; other errors are
+wrapped in a ``RuntimeError`` naming the source and scene index) and neither the shards
+of that build, nor its temporary files, nor a manifest are left on disk. Opening holds an
+``flock`` on ``root/.<folder>.lock``, so processes that open one cache at once (the
+ranks of a ``torchrun`` job) build it once; the others wait, then read it.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import inspect
+import io
+import json
+import multiprocessing as mp
+import os
+import pickle
+import re
+import sys
+import tempfile
+import warnings
+from collections.abc import Callable, Iterator
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from concurrent.futures.process import BrokenProcessPool
+from contextlib import contextmanager
+from pathlib import Path
+from typing import Any
+
+import torch
+from torch_geometric.data import Dataset
+from tqdm import tqdm
+
+from fokd_pyg.data.shard_codec import (
+    SCHEMA_VERSION,
+    SHARD_FORMAT,
+    DecodedShard,
+    decode_shard,
+    encode_shard,
+)
+from fokd_pyg.data.source import SceneSource
+from fokd_pyg.graph import SceneGraph, build_graph
+from fokd_pyg.scene import SceneError
+
+__all__ = ["SCHEMA_VERSION", "SceneGraphDataset", "cache_folder_name"]
+
+_MANIFEST = "manifest.json"
+
+
+def cache_folder_name(source: SceneSource, graph_kwargs: dict[str, Any]) -> tuple[str, dict]:
+    """``(folder name, hashed key)`` of the cache for ``source`` and graph arguments."""
+    bound = inspect.signature(build_graph).bind(None, **graph_kwargs)
+    bound.apply_defaults()
+    kwargs = {k: v for k, v in bound.arguments.items() if k != "scene"}
+    key = {"source": source.cache_key(), "graph": kwargs, "schema": SCHEMA_VERSION}
+    text = json.dumps(key, sort_keys=True, default=str)
+    digest = hashlib.sha1(text.encode()).hexdigest()[:12]
+    name = re.sub(r"[^A-Za-z0-9._-]+", "_", str(source.name)).strip("._-")[-60:] or "source"
+    return f"{name}-{digest}", json.loads(text)
+
+
+def _atomic_write(path: Path, payload: bytes, tag: str) -> None:
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.{tag}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "wb") as f:
+            f.write(payload)
+        os.chmod(tmp, 0o644)
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+@contextmanager
+def _cache_lock(cache_dir: Path) -> Iterator[None]:
+    """Hold an exclusive lock on ``cache_dir`` (POSIX ``flock``; no-op elsewhere)."""
+    cache_dir.parent.mkdir(parents=True, exist_ok=True)
+    try:
+        import fcntl
+    except ImportError:  # pragma: no cover - Windows
+        yield
+        return
+    with open(cache_dir.parent / f".{cache_dir.name}.lock", "a+b") as handle:
+        fcntl.flock(handle, fcntl.LOCK_EX)
+        try:
+            yield
+        finally:
+            fcntl.flock(handle, fcntl.LOCK_UN)
+
+
+_WORKER: dict[str, Any] = {}
+
+
+def _worker_init(sys_path: list[str], payload: bytes) -> None:
+    # The parent's sys.path first (a forkserver on Python 3.11 does not pass it on), then
+    # the source, whose class may live in a module only that path can import.
+    sys.path[:0] = [p for p in sys_path if p not in sys.path]
+    _WORKER.update(pickle.loads(payload))
+
+
+def _build_shard(
+    source: SceneSource,
+    graph_kwargs: dict[str, Any],
+    folder: Path,
+    tag: str,
+    shard: dict[str, Any],
+    on_scene: Callable[[], None] | None = None,
+) -> dict[str, Any]:
+    """Build graphs ``shard['start']:+count``, write the shard file, return its manifest entry."""
+    graphs = []
+    for index in range(shard["start"], shard["start"] + shard["count"]):
+        scene = None
+        try:
+            scene = source[index]
+            graphs.append(build_graph(scene, **graph_kwargs))
+        except SceneError:
+            raise
+        except Exception as exc:
+            what = "reading" if scene is None else f"scene {scene.scene_id!r} (file {scene.source})"
+            raise RuntimeError(
+                f"{source.name}: scene index {index}: {what}: {type(exc).__name__}: {exc}"
+            ) from exc
+        if on_scene is not None:
+            on_scene()
+    buffer = io.BytesIO()
+    torch.save(encode_shard(graphs), buffer)
+    payload = buffer.getvalue()
+    _atomic_write(folder / shard["file"], payload, tag)
+    return {**shard, "bytes": len(payload), "sha1": hashlib.sha1(payload).hexdigest()}
+
+
+def _worker_build(shard: dict[str, Any]) -> tuple[str, Any]:
+    try:
+        return "ok", _build_shard(shard=shard, **_WORKER)
+    except SceneError as exc:  # its constructor does not survive pickling: send the parts
+        return "scene_error", (exc.scene_id, exc.field, str(exc), exc.source)
+
+
+def _scene_error(scene_id: str, field: str, text: str, source: str | None) -> SceneError:
+    exc = SceneError.__new__(SceneError)
+    Exception.__init__(exc, text)
+    exc.scene_id, exc.field, exc.source = scene_id, field, source
+    return exc
+
+
+class SceneGraphDataset(Dataset):
+    """Graphs of every scene of ``source``, built once and cached under ``root``.
+
+    Args:
+        source: Any :class:`~fokd_pyg.data.source.SceneSource`.
+        root: Folder of caches; this dataset uses ``root/<name>-<hash>/``.
+        graph_kwargs: Keyword arguments of :func:`fokd_pyg.graph.build_graph`.
+        workers: Worker processes for building (0: in this process).
+        progress: Show a tqdm progress bar while building.
+        transform: Applied to each graph on access (PyG convention).
+        shard_size: Graphs per shard file when building.
+        start_method: ``multiprocessing`` start method of the workers (default
+            ``forkserver``, else ``spawn``; see the module docstring for why not ``fork``).
+        mmap: Memory-map the shards instead of reading them: opening checks file sizes
+            (not checksums) and the OS pages graphs in on access, for caches beyond RAM.
+            Rebuilds replace files, so live maps stay valid; never edit shards in place.
+
+    ``ds[i]`` is the :class:`~fokd_pyg.graph.SceneGraph` of ``source[i]``.
+    """
+
+    def __init__(
+        self,
+        source: SceneSource,
+        root: str | os.PathLike[str],
+        graph_kwargs: dict[str, Any] | None = None,
+        workers: int = 0,
+        progress: bool = True,
+        transform: Callable[[Any], Any] | None = None,
+        shard_size: int = 256,
+        start_method: str | None = None,
+        mmap: bool = False,
+    ) -> None:
+        methods = mp.get_all_start_methods()
+        default = "forkserver" if "forkserver" in methods else "spawn"
+        self.start_method = start_method or default
+        if self.start_method not in methods:
+            raise ValueError(f"start_method {start_method!r} not in {methods}")
+        if workers < 0 or shard_size < 1:
+            raise ValueError(f"need workers >= 0 and shard_size >= 1, got {workers}, {shard_size}")
+        self.source, self.mmap = source, mmap
+        self.graph_kwargs = dict(graph_kwargs or {})
+        try:
+            folder_name, self.key = cache_folder_name(source, self.graph_kwargs)
+        except TypeError as exc:
+            raise ValueError(f"bad graph_kwargs {self.graph_kwargs}: {exc}") from exc
+        self.cache_dir = Path(root).expanduser() / folder_name
+        super().__init__(root=str(root), transform=transform, log=False)
+        self._shards: list[DecodedShard] = []
+        self._where: list[tuple[int, int]] = []  # graph -> (shard, index in shard)
+        with _cache_lock(self.cache_dir):
+            self._open(workers, progress, shard_size)
+
+    @property
+    def processed_dir(self) -> str:
+        return str(self.cache_dir)
+
+    def len(self) -> int:
+        return len(self._where)
+
+    def get(self, idx: int) -> SceneGraph:
+        shard, i = self._where[idx]
+        return self._shards[shard][i]
+
+    # -- cache -------------------------------------------------------------------------
+
+    def _open(self, workers: int, progress: bool, shard_size: int) -> None:
+        manifest = self._read_manifest()
+        if manifest is None:
+            total = len(self.source)
+            starts = range(0, total, shard_size)
+            shards = [
+                {"file": f"shard-{j:05d}.pt", "start": s, "count": min(shard_size, total - s)}
+                for j, s in enumerate(starts)
+            ]
+            manifest = {"key": self.key, "num_graphs": total, "shards": shards}
+        loaded: dict[str, DecodedShard] = {}
+        todo = []
+        for shard in manifest["shards"]:
+            graphs = self._load_shard(shard) if "sha1" in shard else None
+            if graphs is None:
+                todo.append(shard)
+            else:
+                loaded[shard["file"]] = graphs
+        if todo:
+            built = {e["file"]: e for e in self._build(todo, workers, progress)}
+            manifest["shards"] = [built.get(s["file"], s) for s in manifest["shards"]]
+            for shard in todo:
+                graphs = self._load_shard(built[shard["file"]], warn=False)
+                if graphs is None:
+                    raise RuntimeError(f"shard {self.cache_dir / shard['file']} unreadable")
+                loaded[shard["file"]] = graphs
+            text = json.dumps({"format": SHARD_FORMAT, **manifest}, indent=1)
+            _atomic_write(self.cache_dir / _MANIFEST, text.encode(), f"{os.getpid()}")
+        self._shards = [loaded[s["file"]] for s in manifest["shards"]]
+        self._where = [(j, i) for j, shard in enumerate(self._shards) for i in range(len(shard))]
+
+    def _read_manifest(self) -> dict[str, Any] | None:
+        path = self.cache_dir / _MANIFEST
+        if not path.exists():
+            return None
+        try:
+            manifest = json.loads(path.read_text())
+            shards = manifest["shards"]
+            ok = (
+                manifest.get("format") == SHARD_FORMAT
+                and manifest["key"] == self.key
+                and manifest["num_graphs"] == len(self.source)
+                and sum(s["count"] for s in shards) == manifest["num_graphs"]
+                and all(
+                    s["start"] == sum(t["count"] for t in shards[:j]) for j, s in enumerate(shards)
+                )
+            )
+        except (OSError, ValueError, KeyError, TypeError) as exc:
+            warnings.warn(f"unreadable cache manifest {path} ({exc}); rebuilding", stacklevel=3)
+            return None
+        if not ok:
+            warnings.warn(f"stale cache manifest {path}; rebuilding the cache", stacklevel=3)
+            return None
+        return manifest
+
+    def _load_shard(self, shard: dict[str, Any], warn: bool = True) -> DecodedShard | None:
+        path = self.cache_dir / shard["file"]
+        try:
+            size = path.stat().st_size
+            if size != shard["bytes"]:
+                raise ValueError(f"{size} bytes, manifest says {shard['bytes']}")
+            if self.mmap:
+                content = torch.load(path, mmap=True, weights_only=True)
+            else:
+                payload = path.read_bytes()
+                if hashlib.sha1(payload).hexdigest() != shard["sha1"]:
+                    raise ValueError("checksum mismatch")
+                content = torch.load(io.BytesIO(payload), weights_only=True)
+            graphs = decode_shard(content, str(path))
+            if len(graphs) != shard["count"]:
+                raise ValueError(f"{len(graphs)} graphs, manifest says {shard['count']}")
+        except Exception as exc:
+            if warn:
+                warnings.warn(f"corrupt cache shard {path} ({exc}); rebuilding it", stacklevel=4)
+            return None
+        return graphs
+
+    def _build(self, shards: list[dict], workers: int, progress: bool) -> list[dict[str, Any]]:
+        self.cache_dir.mkdir(parents=True, exist_ok=True)
+        tag = f"{os.getpid()}"
+        bar = tqdm(
+            total=sum(s["count"] for s in shards),
+            desc=f"building graphs of {self.source.name}",
+            unit="scene",
+            disable=not progress,
+        )
+        done: list[dict[str, Any]] = []
+        try:
+            if workers == 0:
+                for shard in shards:
+                    args = (self.source, self.graph_kwargs, self.cache_dir, tag, shard)
+                    done.append(_build_shard(*args, on_scene=lambda: bar.update(1)))
+            else:
+                done = self._build_parallel(shards, workers, tag, bar)
+        except BaseException:
+            for shard in shards:
+                (self.cache_dir / shard["file"]).unlink(missing_ok=True)
+            for tmp in self.cache_dir.glob(f".*.{tag}.*.tmp"):
+                tmp.unlink(missing_ok=True)
+            if not any(self.cache_dir.iterdir()):
+                self.cache_dir.rmdir()
+            raise
+        finally:
+            bar.close()
+        return done
+
+    def _build_parallel(
+        self, shards: list[dict], workers: int, tag: str, bar: tqdm
+    ) -> list[dict[str, Any]]:
+        ctx = mp.get_context(self.start_method)
+        if self.start_method == "forkserver":  # import torch & co once, in the server
+            ctx.set_forkserver_preload(["__main__", __name__])
+        state = {"source": self.source, "graph_kwargs": self.graph_kwargs}
+        try:
+            payload = pickle.dumps({**state, "folder": self.cache_dir, "tag": tag})
+        except Exception as exc:
+            raise TypeError(
+                f"workers > 0 needs a picklable source; {self.source.name}: {exc}"
+            ) from exc
+        init = (list(sys.path), payload)
+        done = []
+        with ProcessPoolExecutor(min(workers, len(shards)), ctx, _worker_init, init) as pool:
+            try:
+                for future in as_completed([pool.submit(_worker_build, s) for s in shards]):
+                    status, result = future.result()
+                    if status == "scene_error":
+                        raise _scene_error(*result)
+                    done.append(result)
+                    bar.update(result["count"])
+            except BrokenProcessPool as exc:
+                raise RuntimeError(
+                    f"a worker building {self.source.name} died (killed, out of memory, or it "
+                    "could not start: with forkserver/spawn the main script must be a file, "
+                    "not stdin); workers=0 builds in this process"
+                ) from exc
+            except BaseException:
+                pool.shutdown(wait=True, cancel_futures=True)  # no shard lands after cleanup
+                raise
+        return done
