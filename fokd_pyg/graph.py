@@ -22,8 +22,9 @@ Node types (``N`` agents, ``L`` lane segments, ``P`` proxies):
 
 Edge types: ``('lane', 'to', 'agent')`` and ``('proxy', 'to', 'agent')`` join a node to
 every agent observed at the current step whose current position lies strictly closer
-than ``radius`` to the node's ``position``. Lane-graph relations of the source become
-``('lane', REL, 'lane')`` edges.
+than ``radius`` to the node's ``position``. The lane-graph relations
+(``successor``, ``predecessor``, ``left``, ``right``) become ``('lane', REL, 'lane')``
+edges, always present (empty where the source has none).
 
 A proxy never links to its own agent: the agent's own track already reaches it through
 its temporal encoder, and the proxies stand in for the map the agent has *not* driven
@@ -40,7 +41,7 @@ import numpy as np
 import torch
 from torch_geometric.data import HeteroData
 
-from fokd_pyg.scene import Scene
+from fokd_pyg.scene import LANE_EDGE_TYPES, Scene
 
 __all__ = ["SceneGraph", "build_graph", "mapless", "scene_frame"]
 
@@ -233,7 +234,10 @@ def _lane_nodes(
     lane.traffic_control = torch.from_numpy(scene.traffic_control[index].astype(np.int64))
     lane.lane_id = torch.from_numpy(scene.lane_id[index].astype(np.int64))
     data["lane", "to", "agent"].edge_index = torch.from_numpy(edges)
-    for rel, rel_edges in scene.lane_edges.items():
+    # Every relation is present (empty when the source lacks it): PyG's collation would
+    # silently drop an edge type that some graphs of a batch lack.
+    for rel in LANE_EDGE_TYPES:
+        rel_edges = scene.lane_edges.get(rel, np.zeros((2, 0), np.int64))
         mapped = remap[rel_edges]
         mapped = mapped[:, (mapped >= 0).all(axis=0)]
         data["lane", rel, "lane"].edge_index = torch.from_numpy(np.ascontiguousarray(mapped))

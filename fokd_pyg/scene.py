@@ -56,7 +56,12 @@ class SceneError(ValueError):
         super().__init__(f"scene {scene_id!r}{where}: field {field_name!r}: {message}")
         self.scene_id = scene_id
         self.field = field_name
+        self.message = message
         self.source = source
+
+    def __reduce__(self) -> tuple[type, tuple[str, str, str, str | None]]:
+        # picklable, so that errors raised in worker processes arrive intact
+        return (SceneError, (self.scene_id, self.field, self.message, self.source))
 
 
 def _empty_edges() -> dict[str, np.ndarray]:

@@ -249,6 +249,8 @@ def test_lane_graph_edges_are_remapped_after_pruning() -> None:
     g = build_graph(scene)
     assert g["lane"].num_nodes == 2  # lane 1 is far from every agent
     assert g["lane", "successor", "lane"].edge_index.shape == (2, 0)
+    # relations the source lacks are present and empty, so batches never drop them
+    assert g["lane", "left", "lane"].edge_index.shape == (2, 0)
     scene.lane_edges = {"successor": np.array([[0], [2]])}
     g = build_graph(scene)
     assert g["lane", "successor", "lane"].edge_index.tolist() == [[0], [1]]

@@ -172,3 +172,16 @@ def test_property_focal_index_range(focal: int, num_agents: int) -> None:
     else:
         with pytest.raises(SceneError, match="out of range"):
             scene.validate()
+
+
+def test_scene_error_survives_pickling() -> None:
+    import pickle
+
+    err = SceneError("s1", "positions", "bad", "a.npz")
+    back = pickle.loads(pickle.dumps(err))
+    assert (back.scene_id, back.field, back.source, str(back)) == (
+        "s1",
+        "positions",
+        "a.npz",
+        str(err),
+    )
