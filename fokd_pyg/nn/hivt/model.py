@@ -1,0 +1,141 @@
+"""HiVT (Zhou et al., CVPR 2022) on PyG: map-based teacher or mapless student."""
+
+from __future__ import annotations
+
+from torch import Tensor, nn
+from torch_geometric.data import HeteroData
+
+from fokd_pyg.nn.hivt.decoder import MLPDecoder
+from fokd_pyg.nn.hivt.global_interactor import GlobalInteractor
+from fokd_pyg.nn.hivt.inputs import prepare_inputs
+from fokd_pyg.nn.hivt.local_encoder import MAP_CATEGORIES, LocalEncoder
+
+__all__ = ["HiVT"]
+
+
+class HiVT(nn.Module):
+    """Hierarchical Vector Transformer, parameter-for-parameter the official model.
+
+    Local encoder (agent-agent attention at every observed step in each agent's own
+    frame, temporal transformer with a CLS token, agent-map attention), global
+    interactor (rotation-invariant relative poses), multimodal MLP decoder. Module and
+    parameter names are the official ones (see :mod:`fokd_pyg.nn.hivt.official`).
+
+    Parameters (official counts): HiVT-64 653,369 (local encoder 365,056: agent-agent
+    86,016, temporal 202,752, agent-lane 76,288; global interactor 250,816; decoder
+    37,497); HiVT-128 2,559,993.
+
+    ``map_source="proxy"`` (mapless student) attends to agent-proxy nodes instead of lane
+    segments. Only the categorical embeddings differ: a proxy carries its source agent's
+    type (6 codes) and its age ``T_obs - 1 - time_step`` (``T_obs - 1`` codes) instead of
+    ``is_intersection`` (2), ``turn_direction`` (3) and ``traffic_control`` (2): with
+    ``T_obs = 20`` that is ``(6 + 19 - 7) * D`` more parameters, +1,152 for HiVT-64
+    (654,521 in all, +0.18 %) and +2,304 for HiVT-128 (2,562,297).
+
+    Input: a :class:`~fokd_pyg.graph.SceneGraph` or a batch of them (read only, never
+    modified). Output ``dict``:
+
+    * ``loc [N, K, T_fut, 2]``: Laplace location, in each agent's own frame (rotated by
+      its heading, origin at its position at ``T_obs - 1``);
+    * ``scale [N, K, T_fut, 2]``: Laplace scale ``b = ELU + 1 + 1e-3`` (positive);
+    * ``pi [N, K]``: mode logits.
+
+    Taps (:class:`~fokd_pyg.nn.taps.Tap`; every mask is ``[N]`` = agent observed at
+    ``T_obs - 1``, identical for teacher and student):
+
+    * ``agent``: temporal encoder output ``[N, D]``;
+    * ``map``: aggregated agent-map attention message before the gated update ``[N, D]``
+      (zero rows for agents with no map node within the radius);
+    * ``fusion``: agent-map encoder output (the local embedding) ``[N, D]``;
+    * ``global``: normalised global interactor output before the multi-mode projection
+      ``[N, D]``;
+    * ``decoder_hidden``: the decoder's shared hidden feature ``[N, K, D]``.
+
+    Speed (same parameters, same outputs for the same weights as the official code, to
+    float rounding; checked against it with official-layout weights): the agent-agent
+    layer runs once over all ``T_obs * N`` agent-step nodes with one edge set for all
+    steps (no loop over steps); all agent-pair edges come from one vectorised all-pairs
+    set per scene, built once per forward; the attention layers are
+    :class:`~fokd_pyg.nn.layers.GatedAttention` message-passing layers (queries per node,
+    keys / values / scores per edge chunk, PyG softmax, scatter aggregation); the last
+    temporal layer evaluates only the CLS query; the categorical map embeddings are
+    summed per code combination and gathered once per edge; dropout draws its mask with
+    ``rand_like``. ``torch.compile`` of the per-edge pipeline was tried and dropped: about
+    10 % on forward + backward for ~30 s of compilation per process.
+
+    Args:
+        embed_dim: ``D`` (64 or 128 in the paper).
+        map_source: ``"lane"`` (map-based teacher) or ``"proxy"`` (mapless student).
+        num_modes: ``K``.
+        historical_steps: ``T_obs``.
+        future_steps: ``T_fut``.
+        num_heads: Attention heads.
+        dropout: Dropout rate.
+        num_temporal_layers: Temporal transformer layers.
+        num_global_layers: Global interactor layers.
+        local_radius: Agent-agent and agent-map radius in metres.
+        node_dim: Size of a displacement / map vector (2).
+        edge_dim: Size of a relative position (2).
+    """
+
+    output_distribution = "laplace"
+
+    def __init__(
+        self,
+        embed_dim: int = 64,
+        map_source: str = "lane",
+        num_modes: int = 6,
+        historical_steps: int = 20,
+        future_steps: int = 30,
+        num_heads: int = 8,
+        dropout: float = 0.1,
+        num_temporal_layers: int = 4,
+        num_global_layers: int = 3,
+        local_radius: float = 50.0,
+        node_dim: int = 2,
+        edge_dim: int = 2,
+    ) -> None:
+        super().__init__()
+        if map_source not in MAP_CATEGORIES:
+            raise ValueError(f"map_source must be 'lane' or 'proxy', got {map_source!r}")
+        self.embed_dim = embed_dim
+        self.map_source = map_source
+        self.num_modes = num_modes
+        self.historical_steps = historical_steps
+        self.future_steps = future_steps
+        self.local_radius = float(local_radius)
+        self.local_encoder = LocalEncoder(
+            historical_steps,
+            node_dim,
+            edge_dim,
+            embed_dim,
+            num_heads,
+            dropout,
+            num_temporal_layers,
+            map_source,
+        )
+        self.global_interactor = GlobalInteractor(
+            historical_steps, embed_dim, edge_dim, num_modes, num_heads, num_global_layers, dropout
+        )
+        self.decoder = MLPDecoder(embed_dim, embed_dim, future_steps, num_modes)
+        al = self.local_encoder.al_encoder
+        self._category_sizes = [getattr(al, name).shape[0] for name in al.category_names]
+
+    @property
+    def requires_map(self) -> bool:
+        """True for the map-based teacher (``map_source="lane"``)."""
+        return self.map_source == "lane"
+
+    def forward(self, data: HeteroData) -> dict[str, Tensor]:
+        """Predict every agent's future; see the class docstring for the output."""
+        inputs = prepare_inputs(
+            data, self.map_source, self.historical_steps, self.local_radius, self._category_sizes
+        )
+        local_embed = self.local_encoder(inputs)
+        global_embed = self.global_interactor(local_embed, inputs)
+        loc, scale, pi = self.decoder(local_embed, global_embed, inputs.current)
+        return {
+            "loc": loc.transpose(0, 1).contiguous(),
+            "scale": scale.transpose(0, 1).contiguous(),
+            "pi": pi,
+        }

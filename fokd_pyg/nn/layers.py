@@ -1,0 +1,242 @@
+"""Shared building blocks: weight initialisation and a fused graph-attention layer.
+
+:class:`GatedAttention` is the attention pattern of HiVT's agent-agent, agent-lane and
+global-interaction layers written once as a :class:`~torch_geometric.nn.MessagePassing`
+layer whose per-edge work is a handful of whole-edge-set tensor ops, no Python work per
+edge:
+
+* queries are projected per *target node* (not per edge) and gathered;
+* the subclass supplies a function computing the keys and values of a slice of the
+  edges (contiguous ``[e, H, D/H]`` each); the layer evaluates it over the edge
+  set in chunks of :attr:`GatedAttention.edge_chunk` edges and keeps only the
+  query-key scores ``[E, H]`` and the value chunks;
+* :meth:`GatedAttention.message` normalises the scores with
+  :func:`torch_geometric.utils.softmax` over each target's incoming edges (the
+  attention weights are the messages);
+* :meth:`GatedAttention.aggregate` sums ``alpha * value`` into the targets by scatter
+  (``index_add``), chunk by chunk;
+* :meth:`GatedAttention.update` is HiVT's gated update.
+
+The chunking does not change the mathematics; it keeps the intermediates of a chunk in
+cache and in the allocator's reused heap instead of freshly mapped (page-faulting)
+memory, and no ``[E, D]`` key, query or weighted-value tensor is ever materialised in
+full, which makes these memory-bound stages severalfold cheaper on the CPU for batches
+of hundreds of thousands of edges.
+
+A pre-norm residual block wraps the attention::
+
+    h = x + proj_drop(out_proj(gated_update(sum_j alpha_ij v_ij, norm1(x))))
+    out = h + mlp(norm2(h))
+
+with HiVT's gated update ``m + sigmoid(W_ih m + W_hh c) * (W_self c - m)`` where ``m``
+is the aggregated message and ``c`` the normalised target feature. Parameter names
+(``lin_self``, ``lin_ih``, ``lin_hh``, ``out_proj``, ``norm1``, ``norm2``, ``mlp``) are
+those of the official HiVT modules.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from typing import TypeAlias
+
+import torch
+import torch.nn.functional as F
+from torch import Tensor, nn
+from torch_geometric.nn import MessagePassing
+from torch_geometric.utils import softmax
+
+__all__ = [
+    "Dropout",
+    "GatedAttention",
+    "KeyValueFn",
+    "fused_linear",
+    "fused_params",
+    "init_weights",
+]
+
+
+def init_weights(module: nn.Module) -> None:
+    """HiVT's initialisation: Xavier-uniform linear / attention weights, zero biases,
+    unit LayerNorms, N(0, 0.02) embeddings. Use as ``model.apply(init_weights)``."""
+    if isinstance(module, nn.Linear):
+        nn.init.xavier_uniform_(module.weight)
+        if module.bias is not None:
+            nn.init.zeros_(module.bias)
+    elif isinstance(module, nn.Embedding):
+        nn.init.normal_(module.weight, mean=0.0, std=0.02)
+    elif isinstance(module, nn.LayerNorm):
+        nn.init.ones_(module.weight)
+        nn.init.zeros_(module.bias)
+    elif isinstance(module, nn.MultiheadAttention):
+        if module.in_proj_weight is not None:
+            bound = math.sqrt(6.0 / (2 * module.embed_dim))
+            nn.init.uniform_(module.in_proj_weight, -bound, bound)
+        if module.in_proj_bias is not None:
+            nn.init.zeros_(module.in_proj_bias)
+        nn.init.xavier_uniform_(module.out_proj.weight)
+        if module.out_proj.bias is not None:
+            nn.init.zeros_(module.out_proj.bias)
+
+
+def fused_params(*layers: nn.Linear) -> tuple[Tensor, Tensor]:
+    """Stacked ``(weight [sum(out), in], bias [sum(out)])`` of linear layers on one input."""
+    weight = torch.cat([layer.weight for layer in layers], 0)
+    bias = torch.cat([layer.bias for layer in layers], 0)
+    return weight, bias
+
+
+def fused_linear(x: Tensor, *layers: nn.Linear) -> Tensor:
+    """``cat([layer(x) for layer in layers], -1)`` as one matmul: ``[..., sum(out)]``."""
+    return F.linear(x, *fused_params(*layers))
+
+
+class Dropout(nn.Dropout):
+    """:class:`torch.nn.Dropout` drawing its keep-mask from ``rand_like(x) >= p``.
+
+    The same distribution as ``nn.Dropout`` (each element zeroed with probability ``p``,
+    survivors scaled by ``1 / (1 - p)``), about a third faster on the CPU than
+    ``bernoulli_``. Identity in eval mode or with ``p = 0``.
+    """
+
+    def forward(self, x: Tensor) -> Tensor:
+        if not self.training or self.p == 0.0:
+            return x
+        if self.p == 1.0:
+            return x * 0.0
+        keep = torch.rand_like(x) >= self.p
+        return x * keep * (1.0 / (1.0 - self.p))
+
+
+#: ``fn(part) -> (key, value)``: keys and values ``[e, H, D/H]`` of the edges ``part``
+#: (contiguous tensors: strided views make the per-edge products several times slower).
+KeyValueFn: TypeAlias = Callable[[slice], tuple[Tensor, Tensor]]
+
+
+class GatedAttention(MessagePassing):
+    """Multi-head attention of target nodes over their incoming edges, HiVT style.
+
+    Subclasses build queries ``[N_dst, H, D/H]`` and a :data:`KeyValueFn`, call
+    :meth:`attention_block`, then :meth:`feed_forward`.
+
+    Args:
+        embed_dim: Feature size ``D`` (divisible by ``num_heads``).
+        num_heads: Attention heads ``H``.
+        dropout: Dropout on attention weights, the projected block output and the MLP.
+    """
+
+    #: Edges per chunk of the per-edge pipelines (see the module docstring).
+    edge_chunk: int = 8192
+
+    def __init__(self, embed_dim: int, num_heads: int = 8, dropout: float = 0.1) -> None:
+        super().__init__(aggr="add", node_dim=0)
+        if embed_dim % num_heads:
+            raise ValueError(f"embed_dim {embed_dim} is not divisible by num_heads {num_heads}")
+        self.embed_dim = embed_dim
+        self.num_heads = num_heads
+        self.head_dim = embed_dim // num_heads
+        self.lin_self = nn.Linear(embed_dim, embed_dim)
+        self.attn_drop = Dropout(dropout)
+        self.lin_ih = nn.Linear(embed_dim, embed_dim)
+        self.lin_hh = nn.Linear(embed_dim, embed_dim)
+        self.out_proj = nn.Linear(embed_dim, embed_dim)
+        self.proj_drop = Dropout(dropout)
+        self.norm1 = nn.LayerNorm(embed_dim)
+        self.norm2 = nn.LayerNorm(embed_dim)
+        self.mlp = nn.Sequential(
+            nn.Linear(embed_dim, embed_dim * 4),
+            nn.ReLU(inplace=True),
+            Dropout(dropout),
+            nn.Linear(embed_dim * 4, embed_dim),
+            Dropout(dropout),
+        )
+
+    def edge_parts(self, num_edges: int) -> list[slice]:
+        """Consecutive slices of at most :attr:`edge_chunk` edges covering ``num_edges``."""
+        step = self.edge_chunk
+        if num_edges <= step:
+            return [slice(0, num_edges)]
+        return [slice(i, min(i + step, num_edges)) for i in range(0, num_edges, step)]
+
+    def heads(self, x: Tensor) -> Tensor:
+        """``[M, D]`` -> ``[M, H, D/H]`` (a view)."""
+        return x.view(-1, self.num_heads, self.head_dim)
+
+    def attention_block(
+        self,
+        query: Tensor,
+        key_value: KeyValueFn,
+        center: Tensor,
+        edge_index: Tensor,
+        num_src: int,
+        tap_mask: Tensor | None = None,
+    ) -> Tensor:
+        """Attention, gated update and output projection: ``[N_dst, D]``.
+
+        Args:
+            query: ``[N_dst, H, D/H]`` target queries.
+            key_value: Keys and values of a slice of the edges (:data:`KeyValueFn`).
+            center: ``[N_dst, D]`` normalised target features (the gate's input).
+            edge_index: ``[2, E]`` (source, target) pairs.
+            num_src: Number of source nodes.
+            tap_mask: ``[N_dst]`` bool rows of the aggregate that count, handed to
+                :meth:`aggregated`.
+        """
+        target = edge_index[1]
+        parts = self.edge_parts(target.numel())
+        query_rows = query.reshape(query.shape[0], self.embed_dim)  # row gathers are memcpy
+        scores, values = [], []
+        for part in parts:
+            key, value = key_value(part)
+            query_part = query_rows.index_select(0, target[part]).view_as(key)
+            scores.append((query_part * key).sum(dim=-1))
+            values.append(value)
+        score = scores[0] if len(scores) == 1 else torch.cat(scores)
+        out = self.propagate(
+            edge_index,
+            score=score * (1.0 / math.sqrt(self.head_dim)),
+            values=values,
+            parts=parts,
+            center=center,
+            tap_mask=tap_mask,
+            size=(num_src, center.shape[0]),
+        )
+        return self.proj_drop(self.out_proj(out))
+
+    def message(
+        self, score: Tensor, index: Tensor, ptr: Tensor | None, size_i: int | None
+    ) -> Tensor:
+        """Attention weights ``[E, H]``: softmax of the scaled scores over each target."""
+        return self.attn_drop(softmax(score, index, ptr, size_i))
+
+    def aggregate(
+        self,
+        inputs: Tensor,
+        index: Tensor,
+        values: list[Tensor],
+        parts: list[slice],
+        dim_size: int | None = None,
+    ) -> Tensor:
+        """``sum_e alpha_e * value_e`` into each target by scatter: ``[N_dst, H, D/H]``."""
+        size = int(dim_size) if dim_size is not None else int(index.max()) + 1
+        out = inputs.new_zeros(size, self.embed_dim)  # rows: index_add / its backward copy rows
+        alphas = inputs.split([part.stop - part.start for part in parts])
+        for part, alpha, value in zip(parts, alphas, values, strict=True):
+            weighted = (value * alpha.unsqueeze(-1)).view(-1, self.embed_dim)
+            out = out.index_add(0, index[part], weighted)
+        return out.view(size, self.num_heads, self.head_dim)
+
+    def aggregated(self, inputs: Tensor, tap_mask: Tensor | None) -> Tensor:
+        """Hook on the aggregated message ``[N_dst, D]`` before the update (identity)."""
+        return inputs
+
+    def update(self, inputs: Tensor, center: Tensor, tap_mask: Tensor | None) -> Tensor:
+        """HiVT's gated update of the aggregate ``[N_dst, H, D/H]`` with ``center [N_dst, D]``."""
+        inputs = self.aggregated(inputs.reshape(-1, self.embed_dim), tap_mask)
+        hidden, self_proj = fused_linear(center, self.lin_hh, self.lin_self).chunk(2, dim=-1)
+        gate = torch.sigmoid(self.lin_ih(inputs) + hidden)
+        return inputs + gate * (self_proj - inputs)
+
+    def feed_forward(self, x: Tensor) -> Tensor:
+        """Residual MLP block ``x + mlp(norm2(x))``, ``[M, D]``."""
+        return x + self.mlp(self.norm2(x))

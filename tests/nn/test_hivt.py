@@ -1,0 +1,461 @@
+"""HiVT on PyG: structure, invariances, mapless student, taps, official weights, fitting."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+import torch
+from torch import Tensor
+from torch_geometric.data import Batch
+
+from fokd_pyg.graph import SceneGraph, build_graph, mapless
+from fokd_pyg.nn.frames import to_agent_frame
+from fokd_pyg.nn.hivt import HiVT, load_official_state_dict
+from fokd_pyg.nn.hivt.edges import agent_step_edges, current_pairs, scene_pairs
+from fokd_pyg.nn.hivt.official import local_to_official_key, official_to_local_key
+from fokd_pyg.nn.taps import TapRecorder
+from fokd_pyg.scene import Scene
+
+T_OBS, T_FUT = 20, 30
+
+
+@pytest.fixture(autouse=True)
+def _one_thread() -> object:
+    """Tiny graphs run fastest on one thread (and do not fight other jobs for the cores)."""
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(threads)
+
+
+def _scene(seed: int, n: int = 6, lanes: int = 40, sid: str | None = None) -> Scene:
+    """A small random scene: smooth tracks, some late starts, a gap, one agent leaving."""
+    rng = np.random.default_rng(seed)
+    t = np.arange(T_OBS + T_FUT)
+    heading = rng.uniform(-np.pi, np.pi, n)[:, None] + rng.normal(0, 0.02, (n, 1)) * t
+    speed = rng.uniform(0.2, 1.2, (n, 1, 1))
+    vel = np.stack([np.cos(heading), np.sin(heading)], -1) * speed
+    pos = rng.uniform(-25, 25, (n, 1, 2)) + np.cumsum(vel, 1)
+    valid = np.ones((n, t.size), bool)
+    if n >= 4:
+        valid[2, :6] = False  # starts late
+        valid[3, 8:11] = False  # a gap: BOS inside the history
+        valid[n - 1, T_OBS - 1 :] = False  # gone at the current step
+    ang = rng.uniform(-np.pi, np.pi, lanes)
+    return Scene(
+        scene_id=sid or f"scene{seed}",
+        positions=pos,
+        valid=valid,
+        agent_type=rng.integers(0, 6, n).astype(np.int64),
+        focal=0,
+        num_obs=T_OBS,
+        av=1 if n > 1 else None,
+        lane_start=rng.uniform(-40, 40, (lanes, 2)),
+        lane_vector=np.stack([np.cos(ang), np.sin(ang)], -1) * rng.uniform(0.5, 2.0, (lanes, 1)),
+        lane_id=np.arange(lanes) // 4,
+        is_intersection=rng.random(lanes) < 0.3,
+        turn_direction=rng.integers(0, 3, lanes).astype(np.int64),
+        traffic_control=rng.random(lanes) < 0.3,
+    )
+
+
+def _model(map_source: str = "lane", seed: int = 0, **kwargs: object) -> HiVT:
+    torch.manual_seed(seed)
+    return HiVT(64, map_source=map_source, **kwargs).eval()  # type: ignore[arg-type]
+
+
+def _count(module: torch.nn.Module) -> int:
+    return sum(p.numel() for p in module.parameters())
+
+
+# --- structure -----------------------------------------------------------------------
+
+
+@pytest.mark.parametrize(
+    ("dim", "parts"),
+    [
+        (64, (653_369, 365_056, 86_016, 202_752, 76_288, 250_816, 37_497)),
+        (128, (2_559_993, 1_434_624, 335_872, 798_720, 300_032, 993_152, 132_217)),
+    ],
+)
+def test_parameter_counts_match_official(dim: int, parts: tuple[int, ...]) -> None:
+    model = HiVT(dim)
+    local = model.local_encoder
+    got = (
+        _count(model),
+        _count(local),
+        _count(local.aa_encoder),
+        _count(local.temporal_encoder),
+        _count(local.al_encoder),
+        _count(model.global_interactor),
+        _count(model.decoder),
+    )
+    assert got == parts
+
+
+@pytest.mark.parametrize("dim", [64, 128])
+def test_student_differs_only_by_categorical_embeddings(dim: int) -> None:
+    teacher, student = HiVT(dim), HiVT(dim, map_source="proxy")
+    # 6 agent types + 19 proxy ages instead of 2 + 3 + 2 lane codes.
+    assert _count(student) - _count(teacher) == (6 + (T_OBS - 1) - 7) * dim
+    t_keys, s_keys = set(teacher.state_dict()), set(student.state_dict())
+    prefix = "local_encoder.al_encoder."
+    assert t_keys - s_keys == {
+        prefix + n
+        for n in ("is_intersection_embed", "turn_direction_embed", "traffic_control_embed")
+    }
+    assert s_keys - t_keys == {prefix + "agent_type_embed", prefix + "age_embed"}
+
+
+def test_protocol_attributes_and_bad_map_source() -> None:
+    assert HiVT.output_distribution == "laplace"
+    assert HiVT(64).requires_map and not HiVT(64, map_source="proxy").requires_map
+    with pytest.raises(ValueError, match="map_source"):
+        HiVT(64, map_source="osm")
+
+
+def test_official_names_and_shapes() -> None:
+    sd = HiVT(64).state_dict()
+    expected = {
+        "local_encoder.aa_encoder.lin_q.weight": (64, 64),
+        "local_encoder.aa_encoder.bos_token": (20, 64),
+        "local_encoder.aa_encoder.nbr_embed.module_list.1.0.weight": (64, 2),
+        "local_encoder.aa_encoder.center_embed.embed.7.bias": (64,),
+        "local_encoder.temporal_encoder.transformer_encoder.layers.3.self_attn.in_proj_weight": (
+            192,
+            64,
+        ),
+        "local_encoder.temporal_encoder.transformer_encoder.norm.weight": (64,),
+        "local_encoder.temporal_encoder.pos_embed": (21, 1, 64),
+        "local_encoder.al_encoder.turn_direction_embed": (3, 64),
+        "local_encoder.al_encoder.lane_embed.aggr_embed.2.weight": (64, 64),
+        "global_interactor.rel_embed.module_list.0.3.weight": (64, 64),
+        "global_interactor.global_interactor_layers.2.lin_k_edge.weight": (64, 64),
+        "global_interactor.multihead_proj.weight": (384, 64),
+        "decoder.loc.3.weight": (60, 64),
+        "decoder.pi.6.bias": (1,),
+    }
+    for key, shape in expected.items():
+        assert tuple(sd[key].shape) == shape, key
+
+
+# --- official weights ----------------------------------------------------------------
+
+
+def test_load_official_state_dict_from_inverse_mapping() -> None:
+    source, target = _model(seed=1), _model(seed=2)
+    official = {local_to_official_key(k): v.clone() for k, v in source.state_dict().items()}
+    official["local_encoder.temporal_encoder.attn_mask"] = torch.zeros(21, 21)  # official buffer
+    checkpoint = {"state_dict": {"model." + k: v for k, v in official.items()}, "epoch": 63}
+    load_official_state_dict(target, checkpoint)
+    for key, value in source.state_dict().items():
+        assert torch.equal(target.state_dict()[key], value), key
+    graph = build_graph(_scene(0))
+    with torch.no_grad():
+        assert torch.equal(source(graph)["loc"], target(graph)["loc"])
+    assert official_to_local_key("local_encoder.temporal_encoder.attn_mask") is None
+    assert official_to_local_key("module.decoder.pi.0.weight") == "decoder.pi.0.weight"
+
+
+def test_load_official_state_dict_strict_errors() -> None:
+    official = {local_to_official_key(k): v for k, v in _model().state_dict().items()}
+    with pytest.raises(RuntimeError, match="agent_type_embed"):
+        load_official_state_dict(_model("proxy"), official)
+    result = load_official_state_dict(_model("proxy"), official, strict=False)
+    assert "local_encoder.al_encoder.age_embed" in result.missing_keys
+    official.pop("decoder.pi.6.bias")
+    with pytest.raises(RuntimeError, match="decoder.pi.6.bias"):
+        load_official_state_dict(_model(), official)
+
+
+# --- edges ---------------------------------------------------------------------------
+
+
+def test_scene_pairs_stay_within_scenes_for_any_node_order() -> None:
+    batch = torch.tensor([1, 0, 1, 2, 0, 1])
+    pairs = scene_pairs(batch)
+    expected = {(i, j) for i in range(6) for j in range(6) if i != j and batch[i] == batch[j]}
+    assert {tuple(p) for p in pairs.t().tolist()} == expected
+    assert pairs.shape[1] == len(expected) == 2 * 3 + 2 + 0
+
+
+def test_agent_step_edges_match_a_brute_force_loop() -> None:
+    gen = torch.Generator().manual_seed(0)
+    n, steps, radius = 5, 4, 3.0
+    pos = torch.rand(n, steps, 2, generator=gen) * 5
+    observed = torch.rand(n, steps, generator=gen) > 0.3
+    edge_index, rel, dst_agent = agent_step_edges(
+        scene_pairs(torch.zeros(n, dtype=torch.long)), pos, observed, radius
+    )
+    expected = {}
+    for t in range(steps):
+        for j in range(n):
+            for i in range(n):
+                d = pos[j, t] - pos[i, t]
+                if i != j and observed[i, t] and observed[j, t] and d.norm() < radius:
+                    expected[(t * n + j, t * n + i)] = d
+    got = {tuple(e): r for e, r in zip(edge_index.t().tolist(), rel, strict=True)}
+    assert set(got) == set(expected)
+    for key, value in expected.items():
+        assert torch.allclose(got[key], value)
+    assert torch.equal(dst_agent, edge_index[1] % n)
+    now = current_pairs(scene_pairs(torch.zeros(n, dtype=torch.long)), observed[:, -1])
+    assert bool(observed[now, -1].all())
+    assert now.shape[1] == int(observed[:, -1].sum()) * (int(observed[:, -1].sum()) - 1)
+
+
+# --- forward pass --------------------------------------------------------------------
+
+
+def _snapshot(data: SceneGraph) -> dict[tuple, Tensor]:
+    return {
+        (store._key, key): value.clone()
+        for store in data.stores
+        for key, value in store.items()
+        if isinstance(value, Tensor)
+    }
+
+
+def test_output_shapes_scale_and_input_untouched() -> None:
+    graph = build_graph(_scene(0))
+    before = _snapshot(graph)
+    model = _model().train()
+    out = model(graph)
+    n = graph["agent"].num_nodes
+    assert out["loc"].shape == (n, 6, T_FUT, 2) == out["scale"].shape
+    assert out["pi"].shape == (n, 6)
+    assert bool((out["scale"] > 1e-3).all())
+    after = _snapshot(graph)
+    assert before.keys() == after.keys()
+    assert all(torch.equal(before[k], after[k]) for k in before)
+
+
+def test_batch_equals_scenes_one_by_one() -> None:
+    graphs = [build_graph(_scene(s, n=4 + s)) for s in range(3)]
+    model = _model()
+    with torch.no_grad():
+        batched = model(Batch.from_data_list(graphs))
+        single = [model(g) for g in graphs]
+    for key in ("loc", "scale", "pi"):
+        assert torch.allclose(batched[key], torch.cat([o[key] for o in single]), atol=1e-5)
+
+
+def test_edge_chunking_does_not_change_outputs() -> None:
+    from fokd_pyg.nn.layers import GatedAttention
+
+    graph = build_graph(_scene(2))
+    model = _model()
+    with torch.no_grad():
+        whole = model(graph)
+        layers = [m for m in model.modules() if isinstance(m, GatedAttention)]
+        assert len(layers) == 5
+        for layer in layers:
+            layer.edge_chunk = 37  # every layer's edge set splits into several chunks
+        chunked = model(graph)
+    for key in whole:
+        assert torch.allclose(chunked[key], whole[key], atol=1e-5), key
+
+
+def _rigid(graph: SceneGraph, angle: float, shift: tuple[float, float]) -> SceneGraph:
+    """The same scene, rotated by ``angle`` and shifted, in the scene frame."""
+    out = graph.clone()
+    c, s = math.cos(angle), math.sin(angle)
+    rot = torch.tensor([[c, s], [-s, c]])  # row vectors: v @ rot rotates by +angle
+    move = torch.tensor(shift)
+    agent = out["agent"]
+    agent.pos = agent.pos @ rot + move
+    agent.x = agent.x @ rot
+    agent.heading = agent.heading + angle
+    for name in ("lane", "proxy"):
+        out[name].position = out[name].position @ rot + move
+        out[name].vector = out[name].vector @ rot
+    return out
+
+
+@pytest.mark.parametrize("map_source", ["lane", "proxy"])
+def test_outputs_invariant_to_rigid_motion(map_source: str) -> None:
+    graph = build_graph(_scene(3))
+    moved = _rigid(graph, 2.1, (37.0, -12.5))
+    model = _model(map_source)
+    with torch.no_grad():
+        a, b = model(graph), model(moved)
+    for key in ("loc", "scale", "pi"):
+        assert torch.allclose(a[key], b[key], atol=1e-4), key
+    # The check has teeth: the rotated scene's inputs differ from the original's.
+    assert not torch.allclose(graph["agent"].x, moved["agent"].x, atol=1e-2)
+
+
+def _permute_agents(scene: Scene, perm: np.ndarray) -> Scene:
+    inv = np.argsort(perm)
+    return Scene(
+        scene_id=scene.scene_id,
+        positions=scene.positions[perm],
+        valid=scene.valid[perm],
+        agent_type=scene.agent_type[perm],
+        focal=int(inv[scene.focal]),
+        num_obs=scene.num_obs,
+        av=int(inv[scene.av]) if scene.av is not None else None,
+        lane_start=scene.lane_start,
+        lane_vector=scene.lane_vector,
+        lane_id=scene.lane_id,
+        is_intersection=scene.is_intersection,
+        turn_direction=scene.turn_direction,
+        traffic_control=scene.traffic_control,
+    )
+
+
+@pytest.mark.parametrize("map_source", ["lane", "proxy"])
+def test_outputs_equivariant_to_agent_permutation(map_source: str) -> None:
+    scene = _scene(4)
+    perm = np.array([3, 0, 5, 1, 4, 2])
+    model = _model(map_source)
+    with torch.no_grad():
+        a = model(build_graph(scene))
+        b = model(build_graph(_permute_agents(scene, perm)))
+    for key in ("loc", "scale", "pi"):
+        assert torch.allclose(b[key], a[key][torch.from_numpy(perm)], atol=1e-5), key
+
+
+def test_outputs_invariant_to_lane_permutation() -> None:
+    scene = _scene(5)
+    perm = np.random.default_rng(0).permutation(scene.num_lanes)
+    shuffled = _scene(5)
+    for name in ("lane_start", "lane_vector", "lane_id", "is_intersection", "turn_direction"):
+        setattr(shuffled, name, getattr(scene, name)[perm])
+    shuffled.traffic_control = scene.traffic_control[perm]
+    model = _model()
+    g1, g2 = build_graph(scene), build_graph(shuffled)
+    assert not torch.equal(g1["lane"].position, g2["lane"].position)
+    with torch.no_grad():
+        a, b = model(g1), model(g2)
+    for key in ("loc", "scale", "pi"):
+        assert torch.allclose(a[key], b[key], atol=1e-5), key
+
+
+def test_teacher_reads_lanes() -> None:
+    scene = _scene(6)
+    changed = _scene(6)
+    changed.turn_direction = (scene.turn_direction + 1) % 3
+    model = _model()
+    with torch.no_grad():
+        a, b = model(build_graph(scene)), model(build_graph(changed))
+    assert not torch.allclose(a["loc"], b["loc"], atol=1e-4)
+
+
+def test_student_ignores_lanes() -> None:
+    scene = _scene(7)
+    other_map = _scene(7)
+    other_map.lane_start = other_map.lane_start[::-1] * 0.5
+    graph = build_graph(scene)
+    model = _model("proxy")
+    with torch.no_grad():
+        ref = model(graph)
+        for variant in (
+            mapless(graph),
+            build_graph(other_map),
+            build_graph(scene, with_lanes=False),
+        ):
+            out = model(variant)
+            for key in ("loc", "scale", "pi"):
+                assert torch.equal(out[key], ref[key]), key
+
+
+def test_teacher_on_mapless_batch_raises_naming_lanes_and_scenes() -> None:
+    batch = Batch.from_data_list([mapless(build_graph(_scene(s, sid=f"id{s}"))) for s in (0, 1)])
+    with pytest.raises(ValueError, match=r"'lane'.*id0, id1"):
+        _model()(batch)
+    with pytest.raises(ValueError, match=r"'proxy'.*scene0"):
+        _model("proxy")(build_graph(_scene(0), with_proxies=False))
+
+
+@pytest.mark.parametrize("map_source", ["lane", "proxy"])
+def test_lone_agent_without_map_nodes_in_reach(map_source: str) -> None:
+    scene = _scene(12, n=1)
+    scene.lane_start = scene.lane_start + 1000.0  # every lane far out of the radius
+    graph = build_graph(scene)
+    assert graph["lane"].num_nodes == 0 and graph["proxy", "to", "agent"].edge_index.numel() == 0
+    with torch.no_grad():
+        out = _model(map_source)(graph)
+    assert out["loc"].shape == (1, 6, T_FUT, 2)
+    assert all(bool(torch.isfinite(v).all()) for v in out.values())
+
+
+def test_wrong_history_length_raises() -> None:
+    with pytest.raises(ValueError, match=r"agent.x must be \[N, 10, 2\]"):
+        _model(historical_steps=10)(build_graph(_scene(0)))
+
+
+# --- taps ----------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("map_source", ["lane", "proxy"])
+def test_taps_shapes_masks_and_no_side_effects(map_source: str) -> None:
+    graph = build_graph(_scene(8))
+    n = graph["agent"].num_nodes
+    current = ~graph["agent"].padding_mask[:, T_OBS - 1]
+    model = _model(map_source)
+    with torch.no_grad():
+        plain = model(graph)
+        with TapRecorder(model, detach=True) as taps:
+            recorded = model(graph)
+    assert set(taps) == {"agent", "map", "fusion", "global", "decoder_hidden"}
+    for name in ("agent", "map", "fusion", "global"):
+        assert taps[name].value.shape == (n, 64), name
+    assert taps["decoder_hidden"].value.shape == (n, 6, 64)
+    for record in taps.values():
+        assert torch.equal(record.mask, current)
+    # The agent gone at the current step has no map edge: its aggregate is zero.
+    assert not current[-1] and torch.equal(taps["map"].value[-1], torch.zeros(64))
+    for key in plain:
+        assert torch.equal(plain[key], recorded[key])
+
+
+def test_attached_taps_carry_gradients_detached_do_not() -> None:
+    graph = build_graph(_scene(9))
+    model = _model().train()
+    with TapRecorder(model) as taps:
+        model(graph)
+    taps["map"].masked().pow(2).sum().backward()
+    assert model.local_encoder.al_encoder.lane_embed.aggr_embed[2].weight.grad is not None
+    assert model.decoder.pi[0].weight.grad is None  # downstream of the tap
+    with TapRecorder(model, detach=True) as taps:
+        model(graph)
+    assert all(r.value.grad_fn is None for r in taps.values())
+
+
+# --- learning ------------------------------------------------------------------------
+
+
+def _wta_laplace(out: dict[str, Tensor], target: Tensor, valid: Tensor) -> tuple[Tensor, Tensor]:
+    """Winner-takes-all Laplace NLL + mode cross-entropy; also the best-mode ADE."""
+    dist = (out["loc"] - target.unsqueeze(1)).norm(dim=-1)  # [N, K, T]
+    summed = (dist * valid.unsqueeze(1)).sum(-1)
+    best = summed.argmin(1)
+    rows = torch.arange(target.shape[0])
+    loc, scale = out["loc"][rows, best], out["scale"][rows, best]
+    nll = (torch.log(2 * scale) + (target - loc).abs() / scale)[valid].mean()
+    scored = valid.any(1)
+    ce = torch.nn.functional.cross_entropy(out["pi"][scored], best[scored])
+    ade = (summed[rows, best][scored] / valid[scored].sum(-1)).mean()
+    return nll + ce, ade
+
+
+def test_overfits_a_tiny_batch() -> None:
+    batch = Batch.from_data_list([build_graph(_scene(s, n=4, lanes=20)) for s in (10, 11)])
+    agent = batch["agent"]
+    target = to_agent_frame(agent.y, agent.heading)
+    valid = ~agent.padding_mask[:, T_OBS:]
+    model = _model(dropout=0.0).train()
+    opt = torch.optim.AdamW(model.parameters(), lr=1e-2)
+    losses, ades = [], []
+    for _ in range(200):
+        loss, ade = _wta_laplace(model(batch), target, valid)
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+        losses.append(loss.item())
+        ades.append(ade.item())
+    assert ades[-1] < ades[0] / 20  # metres: from ~14 to well under 1
+    assert losses[-1] < losses[0] - 8.0  # the NLL can turn negative: compare differences

@@ -1,0 +1,133 @@
+"""The fused attention layer against a dense, loop-per-target reference."""
+
+from __future__ import annotations
+
+import math
+
+import torch
+from torch import Tensor
+
+from fokd_pyg.nn.layers import Dropout, GatedAttention, fused_linear
+
+
+class _Layer(GatedAttention):
+    """Minimal subclass: keys and values from the source node features and an edge term."""
+
+    def __init__(self, dim: int, heads: int) -> None:
+        super().__init__(dim, heads, dropout=0.0)
+        self.lin_q = torch.nn.Linear(dim, dim)
+        self.lin_k = torch.nn.Linear(dim, dim)
+        self.lin_v = torch.nn.Linear(dim, dim)
+
+    def forward(self, x_src: Tensor, x_dst: Tensor, edge_index: Tensor, edge: Tensor) -> Tensor:
+        normed = self.norm1(x_dst)
+
+        def key_value(part: slice) -> tuple[Tensor, Tensor]:
+            per_edge = x_src.index_select(0, edge_index[0, part]) + edge[part]
+            kv = fused_linear(per_edge, self.lin_k, self.lin_v).view(-1, 2, *_hd(self))
+            return kv[:, 0], kv[:, 1]
+
+        query = self.heads(self.lin_q(normed))
+        out = x_dst + self.attention_block(query, key_value, normed, edge_index, x_src.shape[0])
+        return self.feed_forward(out)
+
+
+def _hd(layer: GatedAttention) -> tuple[int, int]:
+    return layer.num_heads, layer.head_dim
+
+
+def _dense(layer: _Layer, x_src: Tensor, x_dst: Tensor, edge_index: Tensor, edge: Tensor) -> Tensor:
+    """Straightforward reference: a Python loop over targets, explicit softmax per head."""
+    h, dh = _hd(layer)
+    normed = layer.norm1(x_dst)
+    rows = []
+    for i in range(x_dst.shape[0]):
+        q = layer.lin_q(normed[i]).view(h, dh)
+        incoming = (edge_index[1] == i).nonzero().flatten()
+        agg = torch.zeros(h, dh, dtype=x_dst.dtype)
+        if incoming.numel():
+            feats = x_src[edge_index[0, incoming]] + edge[incoming]
+            k = layer.lin_k(feats).view(-1, h, dh)
+            v = layer.lin_v(feats).view(-1, h, dh)
+            scores = (k * q).sum(-1) / math.sqrt(dh)  # [e, H]
+            weights = torch.exp(scores - scores.max(0).values)
+            weights = weights / weights.sum(0)
+            agg = (weights.unsqueeze(-1) * v).sum(0)
+        m = agg.reshape(-1)
+        gate = torch.sigmoid(layer.lin_ih(m) + layer.lin_hh(normed[i]))
+        rows.append(m + gate * (layer.lin_self(normed[i]) - m))
+    updated = torch.stack(rows)
+    out = x_dst + layer.out_proj(updated)
+    return out + layer.mlp(layer.norm2(out))
+
+
+def _graph(dtype: torch.dtype) -> tuple[Tensor, Tensor, Tensor, Tensor]:
+    gen = torch.Generator().manual_seed(0)
+    # 5 sources, 4 targets; target 3 has no incoming edge, target 0 has three.
+    edge_index = torch.tensor([[0, 1, 4, 2, 3, 0, 4], [0, 0, 0, 1, 1, 2, 2]])
+    x_src = torch.randn(5, 16, generator=gen, dtype=dtype)
+    x_dst = torch.randn(4, 16, generator=gen, dtype=dtype)
+    edge = torch.randn(edge_index.shape[1], 16, generator=gen, dtype=dtype)
+    return x_src, x_dst, edge_index, edge
+
+
+def test_fused_attention_matches_dense_reference() -> None:
+    torch.manual_seed(0)
+    layer = _Layer(16, 4).double().eval()
+    x_src, x_dst, edge_index, edge = _graph(torch.float64)
+    fused = layer(x_src, x_dst, edge_index, edge)
+    dense = _dense(layer, x_src, x_dst, edge_index, edge)
+    assert torch.allclose(fused, dense, atol=1e-10)
+    # Edge order does not matter.
+    perm = torch.tensor([6, 2, 0, 5, 1, 4, 3])
+    shuffled = layer(x_src, x_dst, edge_index[:, perm], edge[perm])
+    assert torch.allclose(shuffled, fused, atol=1e-10)
+
+
+def test_chunked_edges_give_the_same_result_and_gradients() -> None:
+    torch.manual_seed(2)
+    layer = _Layer(16, 4).double().eval()
+    x_src, x_dst, edge_index, edge = _graph(torch.float64)
+    inputs = [t.clone().requires_grad_(True) for t in (x_src, x_dst, edge)]
+    whole = layer(*inputs[:2], edge_index, inputs[2])
+    grads = torch.autograd.grad(whole.square().sum(), inputs)
+    layer.edge_chunk = 3  # 7 edges -> chunks of 3, 3, 1
+    assert [(p.start, p.stop) for p in layer.edge_parts(7)] == [(0, 3), (3, 6), (6, 7)]
+    chunked = layer(*inputs[:2], edge_index, inputs[2])
+    assert torch.allclose(chunked, whole, atol=1e-12)
+    for g_whole, g_chunk in zip(grads, torch.autograd.grad(chunked.square().sum(), inputs)):
+        assert torch.allclose(g_chunk, g_whole, atol=1e-12)
+
+
+def test_fused_attention_gradcheck() -> None:
+    torch.manual_seed(1)
+    layer = _Layer(8, 2).double().eval()
+    x_src, x_dst, edge_index, edge = _graph(torch.float64)
+    x_src, x_dst, edge = x_src[:, :8], x_dst[:, :8], edge[:, :8]
+    inputs = tuple(t.clone().requires_grad_(True) for t in (x_src, x_dst, edge))
+    assert torch.autograd.gradcheck(
+        lambda a, b, e: layer(a, b, edge_index, e), inputs, eps=1e-6, atol=1e-5
+    )
+
+
+def test_target_without_edges_gets_only_the_gated_self_term() -> None:
+    layer = _Layer(16, 4).double().eval()
+    x_src, x_dst, edge_index, edge = _graph(torch.float64)
+    out = layer(x_src, x_dst, edge_index, edge)
+    normed = layer.norm1(x_dst[3])
+    gate = torch.sigmoid(layer.lin_ih(torch.zeros(16, dtype=torch.float64)) + layer.lin_hh(normed))
+    h = x_dst[3] + layer.out_proj(gate * layer.lin_self(normed))
+    assert torch.allclose(out[3], h + layer.mlp(layer.norm2(h)), atol=1e-12)
+
+
+def test_dropout_rate_scale_and_eval_identity() -> None:
+    drop = Dropout(0.25)
+    x = torch.ones(200_000)
+    torch.manual_seed(0)
+    y = drop(x)
+    zero_share = (y == 0).float().mean().item()
+    assert abs(zero_share - 0.25) < 0.01
+    assert torch.allclose(y[y != 0], torch.full_like(y[y != 0], 1 / 0.75))
+    assert abs(y.mean().item() - 1.0) < 0.01
+    drop.eval()
+    assert drop(x) is x
