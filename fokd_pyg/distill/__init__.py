@@ -3,7 +3,9 @@
 * :mod:`~fokd_pyg.distill.feature`: variational feature KD per named tap;
 * :mod:`~fokd_pyg.distill.output`: output KD, every student mode against the teacher's;
 * :mod:`~fokd_pyg.distill.schedule`: epoch schedules of ``lambda_fd`` / ``lambda_od``;
-* :mod:`~fokd_pyg.distill.distiller`: the :class:`Distiller` tying them to two models.
+* :mod:`~fokd_pyg.distill.distiller`: the :class:`Distiller` tying them to two models;
+* :mod:`~fokd_pyg.distill.teacher_cache`: the teacher's taps and outputs computed once;
+* :mod:`~fokd_pyg.distill.run`: ``fokd distill`` (teacher checkpoint -> trained student).
 """
 
 from __future__ import annotations
