@@ -241,4 +241,6 @@ def test_bad_scene_leaves_no_cache_entry(small: dict[str, np.ndarray], tmp_path:
     root = tmp_path / "cache"
     with pytest.raises(SceneError, match="lane_vector"):
         SceneGraphDataset(Argoverse1Mini(str(path)), root, shard_size=1, progress=False)
-    assert [p for p in root.rglob("*") if p.is_file()] == []
+    # only the (empty) flock file of the cache may remain: no shard, manifest or temp file
+    assert [p for p in root.rglob("*") if p.is_file() and p.suffix != ".lock"] == []
+    assert all(p.stat().st_size == 0 for p in root.rglob("*.lock"))
