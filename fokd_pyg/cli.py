@@ -207,7 +207,12 @@ def _demo(args: argparse.Namespace) -> int:
     from fokd_pyg.demo import run_demo
 
     run_demo(
-        Path(args.out), scenes=args.scenes, seed=args.seed, quick=args.quick, epochs=args.epochs
+        Path(args.out),
+        scenes=args.scenes,
+        seed=args.seed,
+        quick=args.quick,
+        epochs=args.epochs,
+        backbone=args.backbone,
     )
     return 0
 
@@ -261,6 +266,7 @@ def build_parser() -> argparse.ArgumentParser:
     demo.add_argument("--scenes", type=int, default=None, help="scenes in the demo town")
     demo.add_argument("--seed", type=int, default=0)
     demo.add_argument("--epochs", type=int, default=None, help="epochs per model")
+    demo.add_argument("--backbone", default="track-mlp", help="e.g. track-mlp, hivt-64")
     demo.add_argument("--quick", action="store_true", help="a tiny version for smoke tests")
     demo.set_defaults(func=_demo)
     return parser

@@ -21,8 +21,8 @@ def _future_turn(scene: Any) -> float:
 
     track = scene.positions[scene.focal, scene.num_obs - 2 :]
     steps = np.diff(track, axis=0)
-    if len(steps) < 2 or np.linalg.norm(steps[-1]) < 0.05:
-        return 0.0
+    if len(steps) < 2 or np.linalg.norm(steps, axis=1).sum() < 15.0:
+        return 0.0  # slow agents: headings are noise
     angles = np.arctan2(steps[:, 1], steps[:, 0])
     return float(abs(np.angle(np.exp(1j * (angles[-1] - angles[0])))))
 
@@ -33,6 +33,7 @@ def run_demo(
     seed: int = 0,
     quick: bool = False,
     epochs: int | None = None,
+    backbone: str = "track-mlp",
 ) -> dict[str, Any]:
     """Run the demo into folder ``out`` and return what it printed as a dict.
 
@@ -40,8 +41,11 @@ def run_demo(
         out: Folder for runs, caches and plots.
         scenes: Training scenes (default 600; 24 with ``quick``).
         seed: Town and training seed.
-        quick: A seconds-long smoke version (TrackMLP backbone, one epoch).
-        epochs: Training epochs per model (default 4; 1 with ``quick``).
+        quick: A seconds-long smoke version (24 scenes, one epoch).
+        epochs: Training epochs per model (default 10; 1 with ``quick``).
+        backbone: Registered backbone. The default, TrackMLP, learns in minutes on a
+            2-core CPU; HiVT needs far more optimiser steps than a few-minute budget
+            gives (``fokd demo --backbone hivt-64 --epochs 30`` for a longer run).
     """
     from fokd_pyg.data.registry import open_source
     from fokd_pyg.data.stats import format_stats, scene_stats
@@ -61,9 +65,9 @@ def run_demo(
     print(format_stats(stats))
 
     base = TrainConfig(
-        backbone="track-mlp" if quick else "hivt-64",
+        backbone=backbone,
         data=train_spec,
-        epochs=epochs if epochs is not None else (1 if quick else 4),
+        epochs=epochs if epochs is not None else (1 if quick else 10),
         batch_size=8 if quick else 32,
         seed=seed,
         cache_dir=str(out / "cache"),
