@@ -41,6 +41,8 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor
 
+from fokd_pyg.shapes import check_modes_and_target
+
 __all__ = [
     "DISTRIBUTIONS",
     "agent_frame_targets",
@@ -199,12 +201,6 @@ def agent_frame_targets(batch: object, num_obs: int | None = None) -> tuple[Tens
 
 
 def _check_shapes(loc: Tensor, y: Tensor, valid: Tensor) -> None:
-    if loc.dim() != 4 or loc.shape[-1] != 2:
-        raise ValueError(f"loc must be [N, K, T, 2], got {list(loc.shape)}")
-    n, _, t, _ = loc.shape
-    if y.shape != (n, t, 2):
-        raise ValueError(
-            f"y must be [{n}, {t}, 2] to match loc {list(loc.shape)}, got {list(y.shape)}"
-        )
+    n, _, t = check_modes_and_target(loc, y, ("loc", "y"))
     if valid.shape != (n, t) or valid.dtype != torch.bool:
         raise ValueError(f"valid must be bool [{n}, {t}], got {valid.dtype} {list(valid.shape)}")

@@ -25,6 +25,8 @@ import torch
 import torch.distributed as dist
 from torch import Tensor
 
+from fokd_pyg.shapes import check_modes_and_target
+
 __all__ = [
     "ForecastMetrics",
     "best_mode",
@@ -38,13 +40,7 @@ __all__ = [
 
 
 def _check(pred: Tensor, target: Tensor, prob: Tensor | None = None) -> None:
-    if pred.dim() != 4 or pred.shape[-1] != 2:
-        raise ValueError(f"pred must be [B, K, T, 2], got {list(pred.shape)}")
-    b, k, t, _ = pred.shape
-    if target.shape != (b, t, 2):
-        raise ValueError(
-            f"target must be [{b}, {t}, 2] for pred {list(pred.shape)}, got {list(target.shape)}"
-        )
+    b, k, t = check_modes_and_target(pred, target, ("pred", "target"), rows="B")
     if k == 0 or t == 0:
         raise ValueError(f"pred needs at least one mode and one step, got {list(pred.shape)}")
     if prob is not None:
