@@ -6,6 +6,7 @@ evaluates all three on the validation source (focal agents, K = 6) and reports, 
 metric, ``gap closed = (mapless - FOKD) / (mapless - teacher)`` on the seed means.
 ``--ablations`` adds FOKD variants (feature KD only, output KD only, without variational
 reweighting, without decay). Results: ``benchmarks/results/distill_efficacy_<tag>.json``.
+Run folders are reused: finished runs are not trained again, interrupted ones resume.
 
     python benchmarks/distill_efficacy.py --backbone hivt-64 \
         --data synthetic:scenes=2000 --val-data synthetic:scenes=500,seed=1000 --epochs 8
@@ -36,6 +37,7 @@ def main() -> None:
     parser.add_argument("--val-data", default="synthetic:scenes=500,seed=1000")
     parser.add_argument("--epochs", type=int, default=8)
     parser.add_argument("--batch-size", type=int, default=32)
+    parser.add_argument("--lr", type=float, default=5e-4, help="peak learning rate (cosine)")
     parser.add_argument("--seeds", default="0", help="comma-separated, e.g. 0,1,2")
     parser.add_argument("--limit", type=int, default=None, help="first N training scenes")
     parser.add_argument("--val-limit", type=int, default=None)
@@ -45,6 +47,9 @@ def main() -> None:
     parser.add_argument("--live-teacher", action="store_true", help="no teacher cache")
     parser.add_argument("--device", default="cpu", choices=["cpu", "cuda"])
     parser.add_argument("--threads", type=int, default=None)
+    parser.add_argument(
+        "--jobs", type=int, default=1, help="runs at once after the teacher (2 on a 2-core CPU)"
+    )
     parser.add_argument("--workers", type=int, default=2, help="preprocessing workers")
     parser.add_argument("--cache-dir", default=".cache/fokd")
     parser.add_argument("--runs", type=Path, default=Path("runs/efficacy"))
@@ -67,6 +72,7 @@ def main() -> None:
             data=args.data,
             epochs=args.epochs,
             batch_size=args.batch_size,
+            lr=args.lr,
             seed=seed,
             device=args.device,
             limit=args.limit,
@@ -83,6 +89,7 @@ def main() -> None:
             options,
             args.val_limit,
             log=lambda text, s=seed: print(f"[seed {s}] {text}", flush=True),
+            jobs=args.jobs,
         )
     names = list(per_seed[seeds[0]])
     table = {

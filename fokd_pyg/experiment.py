@@ -3,20 +3,24 @@ benchmark run this)."""
 
 from __future__ import annotations
 
+import multiprocessing
 import re
 import time
 from collections.abc import Callable
+from concurrent.futures import ProcessPoolExecutor
 from dataclasses import asdict, replace
 from pathlib import Path
 from typing import Any
 
+import torch
 from torch_geometric.loader import DataLoader
 
-from fokd_pyg.distill.run import DistillOptions, distill
+from fokd_pyg.checkpoint import load_checkpoint
+from fokd_pyg.distill.run import DistillOptions, distill, distilled_run_config
 from fokd_pyg.evaluate import evaluate
 from fokd_pyg.train import TrainConfig, load_dataset, load_trained, train
 
-__all__ = ["ABLATIONS", "compare", "gap_closed"]
+__all__ = ["ABLATIONS", "RUN_DEFINING_FIELDS", "compare", "gap_closed", "reusable_run"]
 
 #: FOKD variants: name -> DistillOptions overrides.
 ABLATIONS: dict[str, dict[str, Any]] = {
@@ -39,6 +43,49 @@ def gap_closed(
     return out
 
 
+#: Config fields that change what a run trains (others: paths, threads, logging).
+RUN_DEFINING_FIELDS = (
+    "backbone", "input", "data", "epochs", "batch_size", "lr", "weight_decay", "num_modes",
+    "seed", "limit", "radius", "proxy_stride", "shuffle", "model_kwargs", "distill",
+)  # fmt: skip
+
+
+def reusable_run(out: Path, config: TrainConfig) -> str | None:
+    """How far the run folder ``out`` already is for ``config``.
+
+    Returns:
+        ``"finished"`` when ``out/last.pt`` holds the last epoch of the same run,
+        ``"partial"`` when it holds an earlier epoch of it (resume), else None (no
+        checkpoint, or one of a run that differs in a :data:`RUN_DEFINING_FIELDS` field).
+    """
+    path = Path(out) / "last.pt"
+    if not path.exists():
+        return None
+    ckpt = load_checkpoint(path)
+    saved = ckpt.get("config", {})
+    wanted = asdict(config)
+    if any(saved.get(key) != wanted[key] for key in RUN_DEFINING_FIELDS):
+        return None
+    return "finished" if ckpt["epoch"] + 1 >= config.epochs else "partial"
+
+
+def _run_one(config: TrainConfig, options: DistillOptions | None) -> float:
+    """Train (``options`` None) or distil one run into ``config.out``, reusing what is
+    there; the seconds it took (0 for a finished run)."""
+    start = time.perf_counter()
+    # a distilled run saves the student's config, with the distillation settings in it
+    probe = config if options is None else distilled_run_config(config, options)
+    state = reusable_run(Path(config.out), probe)
+    if state == "finished":
+        return 0.0
+    resume = state == "partial"
+    if options is None:
+        train(config, resume=resume)
+    else:
+        distill(config, options, resume=resume)
+    return time.perf_counter() - start
+
+
 def compare(
     base: TrainConfig,
     val_data: str,
@@ -47,28 +94,59 @@ def compare(
     distill_options: dict[str, Any] | None = None,
     val_limit: int | None = None,
     log: Callable[[str], None] = print,
+    jobs: int = 1,
 ) -> dict[str, dict[str, Any]]:
     """Train teacher, mapless baseline and FOKD variants with ``base``'s budget and seed,
     and evaluate each on ``val_data``.
 
+    A run folder that already holds the same run is reused: finished runs are not
+    trained again and interrupted ones resume, so a stopped comparison continues.
+
+    Args:
+        jobs: Runs trained at once after the teacher (which goes first: the students
+            need it), each in its own process with ``base.threads // jobs`` threads (or
+            the machine's threads // jobs). On a 2-core CPU, ``jobs=2`` with one thread
+            each trains about 1.3x more scenes per second than two runs in turn.
+
     Returns:
-        name -> ``{"seconds", "ckpt", "metrics"}`` (+ ``"gap_closed"`` for FOKD runs).
+        name -> ``{"seconds", "ckpt", "metrics"}`` (+ ``"gap_closed"`` for FOKD runs);
+        ``seconds`` is 0 for a run found finished.
     """
+    root = Path(root)
+
+    def folder(name: str) -> Path:
+        return root / re.sub(r"\W+", "-", name.lower())
+
     runs: dict[str, dict[str, Any]] = {}
-
-    def run(name: str, fn: Callable[[str], object]) -> str:
-        out = root / re.sub(r"\W+", "-", name.lower())
-        start = time.perf_counter()
-        fn(str(out))
-        runs[name] = {"seconds": time.perf_counter() - start, "ckpt": str(out / "last.pt")}
-        log(f"{name}: trained in {runs[name]['seconds']:.0f} s")
-        return runs[name]["ckpt"]
-
-    teacher = run("teacher", lambda out: train(replace(base, input="map", out=out)))
-    run("mapless", lambda out: train(replace(base, input="mapless", out=out)))
+    teacher_cfg = replace(base, input="map", out=str(folder("teacher")))
+    runs["teacher"] = {
+        "seconds": _run_one(teacher_cfg, None),
+        "ckpt": str(folder("teacher") / "last.pt"),
+    }
+    log(f"teacher: trained in {runs['teacher']['seconds']:.0f} s")
+    pending: dict[str, tuple[TrainConfig, DistillOptions | None]] = {
+        "mapless": (replace(base, input="mapless", out=str(folder("mapless"))), None)
+    }
     for name, flags in (variants if variants is not None else {"FOKD": {}}).items():
-        options = DistillOptions(teacher=teacher, **{**(distill_options or {}), **flags})
-        run(name, lambda out, o=options: distill(replace(base, out=out), o))
+        options = DistillOptions(
+            teacher=runs["teacher"]["ckpt"], **{**(distill_options or {}), **flags}
+        )
+        pending[name] = (replace(base, out=str(folder(name))), options)
+    if jobs > 1:
+        threads = max(1, (base.threads or torch.get_num_threads()) // jobs)
+        context = multiprocessing.get_context("spawn")
+        with ProcessPoolExecutor(max_workers=jobs, mp_context=context) as pool:
+            futures = {
+                name: pool.submit(_run_one, replace(cfg, threads=threads, progress=False), opt)
+                for name, (cfg, opt) in pending.items()
+            }
+            for name, future in futures.items():
+                runs[name] = {"seconds": future.result(), "ckpt": str(folder(name) / "last.pt")}
+                log(f"{name}: trained in {runs[name]['seconds']:.0f} s")
+    else:
+        for name, (cfg, opt) in pending.items():
+            runs[name] = {"seconds": _run_one(cfg, opt), "ckpt": str(folder(name) / "last.pt")}
+            log(f"{name}: trained in {runs[name]['seconds']:.0f} s")
     val_config = TrainConfig(**{**asdict(base), "limit": None})
     val = load_dataset(val_data, val_config, val_limit, progress=base.progress)
     loader = DataLoader(val, batch_size=base.batch_size)

@@ -41,7 +41,14 @@ from fokd_pyg.nn.registry import build_backbone
 from fokd_pyg.objective import PredictionObjective, predictor_of
 from fokd_pyg.optim import build_optimizer
 
-__all__ = ["TrainConfig", "build_model", "load_dataset", "load_trained", "train"]
+__all__ = [
+    "TrainConfig",
+    "build_model",
+    "load_dataset",
+    "load_trained",
+    "train",
+    "trained_config",
+]
 
 
 @dataclass
@@ -278,13 +285,22 @@ def _train(
     return record
 
 
+def _config_of(ckpt: dict[str, Any]) -> TrainConfig:
+    known = set(TrainConfig.__dataclass_fields__)
+    return TrainConfig(**{k: v for k, v in ckpt["config"].items() if k in known})
+
+
+def trained_config(path: str | os.PathLike[str]) -> TrainConfig:
+    """The config a checkpoint was trained with."""
+    return _config_of(load_checkpoint(path))
+
+
 def load_trained(
     path: str | os.PathLike[str], device: str = "cpu"
 ) -> tuple[nn.Module, TrainConfig]:
     """The trained network of a checkpoint (for a distilled run: the student) and its config."""
     ckpt = load_checkpoint(path)
-    known = set(TrainConfig.__dataclass_fields__)
-    config = TrainConfig(**{k: v for k, v in ckpt["config"].items() if k in known})
+    config = _config_of(ckpt)
     model = build_model(config)
     model.load_state_dict(ckpt["model"])
     return model.to(device).eval(), config

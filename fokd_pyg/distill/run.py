@@ -31,9 +31,9 @@ from fokd_pyg.distill.teacher_cache import (
     file_digest,
     teacher_outputs_from_batch,
 )
-from fokd_pyg.train import TrainConfig, build_model, load_trained, train
+from fokd_pyg.train import TrainConfig, build_model, load_trained, train, trained_config
 
-__all__ = ["DistillObjective", "DistillOptions", "distill"]
+__all__ = ["DistillObjective", "DistillOptions", "distill", "distilled_run_config"]
 
 
 @dataclass
@@ -135,16 +135,27 @@ def student_config(config: TrainConfig, teacher_config: TrainConfig) -> TrainCon
     return out
 
 
-def distill(config: TrainConfig, options: DistillOptions, resume: bool = False) -> dict[str, Any]:
-    """Distil the teacher of ``options`` into a mapless student trained by ``config``."""
-    teacher, teacher_config = load_trained(options.teacher, config.device)
+def distilled_run_config(
+    config: TrainConfig, options: DistillOptions, teacher_config: TrainConfig | None = None
+) -> TrainConfig:
+    """The config a distilled run trains under and saves: ``config`` with the teacher's
+    backbone (:func:`student_config`) and ``options`` in ``distill``."""
+    if teacher_config is None:
+        teacher_config = trained_config(options.teacher)
     if teacher_config.input != "map":
         raise ValueError(
             f"teacher checkpoint {options.teacher} is a {teacher_config.input} model; "
             "a teacher must be map-based (fokd train --input map)"
         )
-    config = student_config(config, teacher_config)
-    config.distill = asdict(options)
+    out = student_config(config, teacher_config)
+    out.distill = asdict(options)
+    return out
+
+
+def distill(config: TrainConfig, options: DistillOptions, resume: bool = False) -> dict[str, Any]:
+    """Distil the teacher of ``options`` into a mapless student trained by ``config``."""
+    teacher, teacher_config = load_trained(options.teacher, config.device)
+    config = distilled_run_config(config, options, teacher_config)
     fd, od = _schedules(options, teacher)
 
     def factory(cfg: TrainConfig, train_set: Any) -> nn.Module:

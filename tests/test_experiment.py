@@ -1,0 +1,79 @@
+"""Tests for fokd_pyg/experiment.py: the teacher / mapless / FOKD comparison."""
+
+from __future__ import annotations
+
+from dataclasses import replace
+from pathlib import Path
+
+import pytest
+
+from fokd_pyg.checkpoint import load_checkpoint, save_checkpoint
+from fokd_pyg.experiment import compare, gap_closed, reusable_run
+from fokd_pyg.train import TrainConfig, train
+
+VAL = "synthetic:scenes=6,seed=1000"
+
+
+def _base(tmp_path: Path, **overrides: object) -> TrainConfig:
+    config = TrainConfig(
+        backbone="track-mlp",
+        data="synthetic:scenes=12,seed=0",
+        epochs=1,
+        batch_size=6,
+        cache_dir=str(tmp_path / "cache"),
+        progress=False,
+        threads=2,
+    )
+    return replace(config, **overrides)
+
+
+def test_gap_closed_per_metric_and_none_without_gap() -> None:
+    teacher = {"minFDE_6": 1.0, "MR_6": 0.2}
+    mapless = {"minFDE_6": 2.0, "MR_6": 0.2}
+    student = {"minFDE_6": 1.25, "MR_6": 0.1}
+    closed = gap_closed(teacher, mapless, student)
+    assert closed["minFDE_6"] == pytest.approx(0.75)
+    assert closed["MR_6"] is None
+
+
+def _interrupt_after_first_epoch(ckpt: Path) -> None:
+    """Make ``ckpt`` look like a run stopped after its first epoch."""
+    save_checkpoint(ckpt, {**load_checkpoint(ckpt), "epoch": 0})
+
+
+def test_reusable_run_tells_finished_partial_and_different(tmp_path: Path) -> None:
+    config = _base(tmp_path, out=str(tmp_path / "run"), epochs=2)
+    assert reusable_run(tmp_path / "run", config) is None  # nothing there yet
+    train(config)
+    assert reusable_run(tmp_path / "run", config) == "finished"
+    assert reusable_run(tmp_path / "run", replace(config, epochs=3)) is None  # other schedule
+    assert reusable_run(tmp_path / "run", replace(config, lr=1e-3)) is None
+    # paths, threads and logging do not define the run
+    assert reusable_run(tmp_path / "run", replace(config, threads=1, progress=True)) == "finished"
+    _interrupt_after_first_epoch(tmp_path / "run" / "last.pt")
+    assert reusable_run(tmp_path / "run", config) == "partial"
+
+
+def test_compare_reuses_finished_runs_and_resumes_interrupted_ones(tmp_path: Path) -> None:
+    base = _base(tmp_path, epochs=2)
+    first = compare(base, VAL, tmp_path / "runs", log=lambda _: None)
+    assert set(first) == {"teacher", "mapless", "FOKD"}
+    assert all(run["seconds"] > 0 for run in first.values())
+    again = compare(base, VAL, tmp_path / "runs", log=lambda _: None)
+    assert all(run["seconds"] == 0 for run in again.values())  # nothing retrained
+    for name in first:
+        assert again[name]["metrics"] == first[name]["metrics"]
+    _interrupt_after_first_epoch(tmp_path / "runs" / "mapless" / "last.pt")
+    resumed = compare(base, VAL, tmp_path / "runs", log=lambda _: None)
+    assert {name for name, run in resumed.items() if run["seconds"] > 0} == {"mapless"}
+    assert load_checkpoint(tmp_path / "runs" / "mapless" / "last.pt")["epoch"] == 1
+
+
+@pytest.mark.slow
+def test_compare_with_two_jobs_matches_one_job(tmp_path: Path) -> None:
+    base = _base(tmp_path, threads=1)
+    one = compare(base, VAL, tmp_path / "one", log=lambda _: None)
+    two = compare(base, VAL, tmp_path / "two", log=lambda _: None, jobs=2)
+    for name in one:
+        for key, value in one[name]["metrics"].items():
+            assert two[name]["metrics"][key] == pytest.approx(value, rel=1e-4, abs=1e-5)
