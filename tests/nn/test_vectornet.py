@@ -403,3 +403,37 @@ def test_overfits_a_tiny_batch(one_thread: None) -> None:
     # minADE over all modes, metres: about 4.4 at the start
     assert min(errors[-10:]) < errors[0] / 10, (errors[0], errors[-10:])
     assert np.mean(losses[-10:]) < losses[0] / 3, (losses[0], losses[-10:])
+
+
+def _reframed(graph, angle: float, shift: tuple[float, float]):
+    """``graph`` with its scene frame itself rotated by ``angle`` and shifted (the graph's
+    tensors moved directly, bypassing build_graph's AV-centred frame)."""
+    moved = graph.clone()
+    c, s = math.cos(angle), math.sin(angle)
+    rot = torch.tensor([[c, s], [-s, c]], dtype=torch.float32)  # row vectors: v @ rot
+    offset = torch.tensor(shift, dtype=torch.float32)
+    agent, lane = moved["agent"], moved["lane"]
+    agent.pos = agent.pos @ rot + offset
+    agent.x = agent.x @ rot
+    agent.y = agent.y @ rot
+    agent.heading = agent.heading + angle
+    lane.position = lane.position @ rot + offset
+    lane.vector = lane.vector @ rot
+    return moved
+
+
+@pytest.mark.parametrize("map_source", ["lane", "proxy"])
+def test_focal_frame_makes_the_encoding_independent_of_the_scene_frame(map_source: str) -> None:
+    graph = build_graph(random_scene(21))
+    other = _reframed(graph, 0.9, (12.0, -30.0))
+    focal = model(map_source, frame="focal")
+    scene = model(map_source, frame="scene")
+    with torch.no_grad():
+        for key, value in focal(graph).items():
+            torch.testing.assert_close(focal(other)[key], value, rtol=1e-4, atol=1e-4)
+        assert not torch.allclose(scene(other)["loc"], scene(graph)["loc"], atol=1e-3)
+
+
+def test_unknown_frame_is_rejected() -> None:
+    with pytest.raises(ValueError, match="frame must be one of"):
+        VectorNet(frame="world")

@@ -6,23 +6,27 @@ import torch
 from torch import Tensor, nn
 from torch_geometric.data import HeteroData
 
-from fokd_pyg.nn.frames import to_agent_frame
+from fokd_pyg.nn.frames import rotate_into, to_agent_frame
 from fokd_pyg.nn.taps import Tap
 from fokd_pyg.nn.vectornet.decoder import GaussianDecoder
 from fokd_pyg.nn.vectornet.global_graph import GlobalGraph, GlobalGraphOutput
 from fokd_pyg.nn.vectornet.polylines import (
     AGENT_VECTOR_DIM,
     LANE_VECTOR_DIM,
+    Polylines,
     agent_polylines,
     lane_polylines,
+    node_batch,
     scene_ids,
 )
 from fokd_pyg.nn.vectornet.subgraph import PolylineSubgraph
 
-__all__ = ["MAP_SOURCES", "VectorNet"]
+__all__ = ["FRAMES", "MAP_SOURCES", "VectorNet"]
 
 #: ``map_source`` values: the map-based teacher and the mapless student.
 MAP_SOURCES = ("lane", "proxy")
+#: ``frame`` values: the coordinates the polylines are encoded in.
+FRAMES = ("focal", "scene")
 
 
 class VectorNet(nn.Module):
@@ -32,11 +36,18 @@ class VectorNet(nn.Module):
     3-layer polyline subgraph (:class:`.PolylineSubgraph`, one for agents, one for
     lanes); one global-graph layer (:class:`.GlobalGraph`) lets every agent attend, with
     one joint softmax, to every polyline of its scene; a Gaussian decoder
-    (:class:`.GaussianDecoder`) reads ``[f_global, p_self]``. Everything before the
-    decoder works in the scene frame of :mod:`fokd_pyg.graph`; the decoder's positions
-    (offsets from the agent's current position, scene axes) are rotated into each agent's
-    frame, and its standard deviations are read directly as agent-frame (along-track,
-    lateral) ones.
+    (:class:`.GaussianDecoder`) reads ``[f_global, p_self]``.
+
+    Coordinates (``frame``): with ``"focal"`` (default, as the paper, which normalises
+    every vector around the target agent's last observed position) each scene's vectors
+    are expressed in its focal agent's frame, origin at the focal agent's position at
+    ``T_obs - 1`` and x along its heading, so the focal agent, the one evaluated, sees
+    its surroundings in the same canonical pose in every scene; with ``"scene"`` they
+    stay in the scene frame of :mod:`fokd_pyg.graph` (the AV's pose). The decoder's
+    positions (offsets from the agent's current position, axes of that frame) are
+    rotated into each agent's own frame, and its standard deviations are read directly
+    as agent-frame (along-track, lateral) ones. Either way the outputs are invariant to
+    a rigid motion of the world.
 
     ``map_source="proxy"`` is the mapless student: it reads no map node at all (neither
     ``lane`` nor the per-segment ``proxy`` nodes, whose content, the agent tracks, is
@@ -74,6 +85,7 @@ class VectorNet(nn.Module):
         max_lane_segments: Most segments of one lane polyline (longer lanes are cut).
         dropout: Dropout on the decoder context (the paper uses none).
         min_scale: Smallest standard deviation.
+        frame: ``"focal"`` or ``"scene"``, see above.
     """
 
     output_distribution = "gaussian"
@@ -91,10 +103,14 @@ class VectorNet(nn.Module):
         max_lane_segments: int = 10,
         dropout: float = 0.0,
         min_scale: float = 1e-3,
+        frame: str = "focal",
     ) -> None:
         super().__init__()
         if map_source not in MAP_SOURCES:
             raise ValueError(f"map_source must be 'lane' or 'proxy', got {map_source!r}")
+        if frame not in FRAMES:
+            raise ValueError(f"frame must be one of {FRAMES}, got {frame!r}")
+        self.frame = frame
         if max_lane_segments < 1:
             raise ValueError(f"max_lane_segments must be >= 1, got {max_lane_segments}")
         self.map_source = map_source
@@ -118,9 +134,27 @@ class VectorNet(nn.Module):
         """True for the map-based teacher (``map_source="lane"``)."""
         return self.map_source == "lane"
 
-    def encode(self, data: HeteroData) -> tuple[Tensor, GlobalGraphOutput]:
-        """Agent polyline features ``[N, 2H]`` and the global graph's output."""
+    def frame_of_scenes(self, data: HeteroData) -> tuple[Tensor, Tensor] | None:
+        """Origin ``[B, 2]`` and heading ``[B]`` of every scene's encoding frame (scene
+        frame coordinates), or None for ``frame="scene"``."""
+        if self.frame == "scene":
+            return None
+        agent = data["agent"]
+        if "focal_index" not in agent:
+            raise ValueError(
+                f"VectorNet(frame='focal') needs agent.focal_index (scenes {scene_ids(data)})"
+            )
+        focal = agent.focal_index.view(-1)
+        return agent.pos[focal, -1], agent.heading[focal]
+
+    def encode(
+        self, data: HeteroData, frame: tuple[Tensor, Tensor] | None = None
+    ) -> tuple[Tensor, GlobalGraphOutput]:
+        """Agent polyline features ``[N, 2H]`` and the global graph's output, encoded in
+        ``frame`` (per-scene origin ``[B, 2]`` and heading ``[B]``; None: scene frame)."""
         agents = agent_polylines(data)
+        if frame is not None:
+            agents = _into_frame(agents, agents.batch[agents.polyline], frame)
         agent_feat = self.agent_subgraph(agents.features, agents.polyline, agents.num_polylines)
         if self.lane_subgraph is None:
             return agent_feat, self.global_graph(agent_feat, agents.batch)
@@ -130,6 +164,8 @@ class VectorNet(nn.Module):
                 f"but the batch has no 'lane' node type (scenes {scene_ids(data)})"
             )
         lanes = lane_polylines(data, self.max_lane_segments)
+        if frame is not None:
+            lanes = _into_frame(lanes, lanes.batch[lanes.polyline], frame)
         lane_feat = self.lane_subgraph(lanes.features, lanes.polyline, lanes.num_polylines)
         return agent_feat, self.global_graph(agent_feat, agents.batch, lane_feat, lanes.batch)
 
@@ -143,11 +179,28 @@ class VectorNet(nn.Module):
             )
         t_obs = agent.x.shape[1]
         mask = ~agent.padding_mask[:, t_obs - 1]
-        agent_feat, out = self.encode(data)
+        frame = self.frame_of_scenes(data)
+        agent_feat, out = self.encode(data, frame)
         self.tap_agent(out.agent_feature, mask)
         self.tap_map(out.map_feature, mask)
         fused = self.tap_fusion(out.global_feature, mask)
         loc, scale, pi = self.decoder(torch.cat([fused, agent_feat], dim=-1), mask)
         num = loc.shape[0]
-        loc = to_agent_frame(loc.reshape(num, -1, 2), agent.heading).view(loc.shape)
+        heading = agent.heading
+        if frame is not None:  # decoder axes are the focal frame's
+            heading = heading - frame[1][node_batch(data, "agent")]
+        loc = to_agent_frame(loc.reshape(num, -1, 2), heading).view(loc.shape)
         return {"loc": loc, "scale": scale, "pi": pi}
+
+
+def _into_frame(polylines: Polylines, scene: Tensor, frame: tuple[Tensor, Tensor]) -> Polylines:
+    """``polylines`` with start / end points (feature columns 0-3) expressed in the frame
+    (origin ``[B, 2]``, heading ``[B]``) of each vector's scene ``scene [V]``."""
+    origin, heading = frame
+    center = origin.index_select(0, scene)
+    cos, sin = torch.cos(heading).index_select(0, scene), torch.sin(heading).index_select(0, scene)
+    feats = polylines.features
+    start = rotate_into(feats[:, 0:2] - center, cos, sin)
+    end = rotate_into(feats[:, 2:4] - center, cos, sin)
+    features = torch.cat([start, end, feats[:, 4:]], dim=-1)
+    return Polylines(features, polylines.polyline, polylines.batch)
