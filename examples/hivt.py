@@ -31,6 +31,13 @@ def main() -> None:
     parser.add_argument("--limit", type=int, default=600, help="first N training scenes")
     parser.add_argument("--val-limit", type=int, default=300)
     parser.add_argument("--epochs", type=int, default=3)
+    parser.add_argument(
+        "--lr",
+        type=float,
+        default=5e-3,
+        help="peak learning rate; the paper's 5e-4 is for ~400k steps, a few hundred need more",
+    )
+    parser.add_argument("--jobs", type=int, default=2, help="students trained at once")
     parser.add_argument("--device", default="cpu", choices=["cpu", "cuda"])
     parser.add_argument("--out", type=Path, default=Path("runs/example-hivt"))
     args = parser.parse_args()
@@ -39,10 +46,11 @@ def main() -> None:
         data=args.data,
         epochs=args.epochs,
         limit=args.limit,
+        lr=args.lr,
         device=args.device,
         preprocess_workers=2,
     )
-    runs = compare(base, args.val_data, args.out, val_limit=args.val_limit)
+    runs = compare(base, args.val_data, args.out, val_limit=args.val_limit, jobs=args.jobs)
     print(format_metrics({name: run["metrics"] for name, run in runs.items()}))
     for name, run in runs.items():
         print(f"{name}: {run['seconds']:.0f} s, checkpoint {run['ckpt']}")
