@@ -150,7 +150,13 @@ def _add_train_args(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--out", required=True, type=Path, help="run folder")
     parser.add_argument("--epochs", type=int, default=64)
     parser.add_argument("--batch-size", type=int, default=32)
-    parser.add_argument("--lr", type=float, default=5e-4)
+    parser.add_argument(
+        "--lr",
+        type=float,
+        default=5e-4,
+        help="peak learning rate, cosine-annealed (HiVT's 5e-4 suits its ~400k steps; "
+        "for a few thousand steps 5e-3 learns far faster, see the README)",
+    )
     parser.add_argument("--weight-decay", type=float, default=1e-4)
     parser.add_argument("--num-modes", type=int, default=6)
     parser.add_argument("--seed", type=int, default=0)
