@@ -21,6 +21,7 @@ import os
 import random
 import time
 from collections.abc import Callable
+from contextlib import nullcontext
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
@@ -37,6 +38,7 @@ from fokd_pyg.checkpoint import load_checkpoint, rng_state, save_checkpoint, set
 from fokd_pyg.data.dataset import SceneGraphDataset
 from fokd_pyg.data.registry import open_source
 from fokd_pyg.evaluate import evaluate
+from fokd_pyg.locks import exclusive_lock
 from fokd_pyg.nn.registry import build_backbone
 from fokd_pyg.objective import PredictionObjective, predictor_of
 from fokd_pyg.optim import build_optimizer
@@ -180,7 +182,18 @@ def train(
         torch.set_num_threads(config.threads)
     ranks = _Ranks(config.device)
     try:
-        return _train(config, objective_factory, resume, ranks)
+        # one process per run folder: a second one waits (a comparison's student job
+        # may target a folder that a command-line run is still training)
+        lock = (
+            exclusive_lock(
+                Path(config.out) / ".train.lock",
+                f"{config.out} is being trained by another process; waiting for it",
+            )
+            if ranks.main
+            else nullcontext()
+        )
+        with lock:
+            return _train(config, objective_factory, resume, ranks)
     finally:
         ranks.close()
 

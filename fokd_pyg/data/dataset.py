@@ -60,10 +60,10 @@ import re
 import sys
 import tempfile
 import warnings
-from collections.abc import Callable, Iterator
+from collections.abc import Callable
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from concurrent.futures.process import BrokenProcessPool
-from contextlib import contextmanager
+from contextlib import AbstractContextManager
 from pathlib import Path
 from typing import Any
 
@@ -80,6 +80,7 @@ from fokd_pyg.data.shard_codec import (
 )
 from fokd_pyg.data.source import SceneSource
 from fokd_pyg.graph import SceneGraph, build_graph
+from fokd_pyg.locks import exclusive_lock
 from fokd_pyg.scene import SceneError
 
 __all__ = ["SCHEMA_VERSION", "SceneGraphDataset", "cache_folder_name"]
@@ -111,21 +112,10 @@ def _atomic_write(path: Path, payload: bytes, tag: str) -> None:
         raise
 
 
-@contextmanager
-def _cache_lock(cache_dir: Path) -> Iterator[None]:
-    """Hold an exclusive lock on ``cache_dir`` (POSIX ``flock``; no-op elsewhere)."""
+def _cache_lock(cache_dir: Path) -> AbstractContextManager[None]:
+    """An exclusive lock on ``cache_dir`` (a sibling lock file)."""
     cache_dir.parent.mkdir(parents=True, exist_ok=True)
-    try:
-        import fcntl
-    except ImportError:  # pragma: no cover - Windows
-        yield
-        return
-    with open(cache_dir.parent / f".{cache_dir.name}.lock", "a+b") as handle:
-        fcntl.flock(handle, fcntl.LOCK_EX)
-        try:
-            yield
-        finally:
-            fcntl.flock(handle, fcntl.LOCK_UN)
+    return exclusive_lock(cache_dir.parent / f".{cache_dir.name}.lock")
 
 
 _WORKER: dict[str, Any] = {}
