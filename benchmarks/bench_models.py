@@ -11,6 +11,12 @@ way and the ratios printed.
 
     python benchmarks/bench_models.py                    # all backbones, AV1 mini
     python benchmarks/bench_models.py --backbones hivt-64 --quick
+    python benchmarks/bench_models.py --official ~/src/HiVT   # + the official code, same run
+
+With ``--official PATH`` (a checkout of github.com/ZikangZhou/HiVT) the official HiVT is
+timed in the same run on the same graphs (:mod:`official_hivt`), its weights are loaded
+into the library's HiVT to check that both give the same outputs, and the ratios against
+it are reported next to the ANCHORS.md ones.
 
 Writes benchmarks/results/models.json.
 """
@@ -21,6 +27,7 @@ import argparse
 import json
 import platform
 import statistics
+import sys
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -28,6 +35,7 @@ from pathlib import Path
 import torch
 from torch_geometric.loader import DataLoader
 
+from fokd_pyg.losses import agent_frame_targets, prediction_loss
 from fokd_pyg.nn.registry import BACKBONES, build_backbone
 from fokd_pyg.objective import PredictionObjective
 from fokd_pyg.optim import build_optimizer
@@ -98,6 +106,55 @@ def bench_one(name: str, input: str, graphs: list, args: argparse.Namespace) -> 
     }
 
 
+def bench_official(name: str, graphs: list, args: argparse.Namespace) -> dict:
+    """The official HiVT of the size of backbone ``name``, timed like :func:`bench_one`,
+    and the largest output difference of the library's HiVT given its weights."""
+    from official_hivt import OfficialHiVT, official_batch, official_modules
+
+    from fokd_pyg.nn.hivt import load_official_state_dict
+
+    models, utils = official_modules(args.official)
+    torch.manual_seed(0)
+    official = OfficialHiVT(models, int(name.split("-")[1])).eval()
+    singles = [official_batch(utils, [g]) for g in graphs[: args.single]]
+    batch32 = official_batch(utils, graphs[:32])
+    mine = build_backbone(name, "map").eval()
+    load_official_state_dict(mine, official.state_dict())
+    with torch.no_grad():
+        it = iter(range(10**9))
+        b1 = median_time(lambda: official(singles[next(it) % len(singles)]), args.repeats * 3)
+        b32 = median_time(lambda: official(batch32), args.repeats)
+        y_hat, pi = official(batch32)
+        again, _ = official(batch32)  # the official forward must not have changed its input
+        ours = mine(next(iter(DataLoader(graphs[:32], batch_size=32))))
+    out = {"loc": y_hat[..., :2].transpose(0, 1), "scale": y_hat[..., 2:].transpose(0, 1)}
+    diff = max(float((out[k] - ours[k]).abs().max()) for k in out)
+    diff = max(diff, float((pi - ours["pi"]).abs().max()))
+    if not torch.equal(again, y_hat):
+        raise RuntimeError("the official forward changed its input; timing it would be wrong")
+    target_batch = next(iter(DataLoader(graphs[:32], batch_size=32)))
+    y, valid = agent_frame_targets(target_batch)
+    official.train()
+    optimizer, _ = build_optimizer(official)
+
+    def step() -> None:
+        y_hat, pi = official(batch32)
+        pred = {"loc": y_hat[..., :2].transpose(0, 1), "scale": y_hat[..., 2:].transpose(0, 1)}
+        loss = prediction_loss({**pred, "pi": pi}, y, valid, "laplace")["loss"]
+        optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        optimizer.step()
+
+    train_s = median_time(step, args.train_steps, warmup=1)
+    return {
+        "eval_b1_ms": b1 * 1e3,
+        "eval_b32_s": b32,
+        "train_step_b32_s": train_s,
+        "train_scenes_per_s": 32 / train_s,
+        "max_abs_output_difference": diff,
+    }
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--backbones", default=",".join(BACKBONES))
@@ -108,7 +165,11 @@ def main() -> None:
     parser.add_argument("--single", type=int, default=30, help="distinct batch-1 scenes")
     parser.add_argument("--quick", action="store_true", help="few repeats (smoke run)")
     parser.add_argument("--out", type=Path, default=RESULTS)
+    parser.add_argument(
+        "--official", type=Path, default=None, help="checkout of ZikangZhou/HiVT: time it too"
+    )
     args = parser.parse_args()
+    sys.path.insert(0, str(Path(__file__).parent))  # official_hivt.py
     if args.quick:
         args.repeats, args.train_steps, args.single = 3, 2, 5
     torch.set_num_threads(args.threads)
@@ -122,6 +183,23 @@ def main() -> None:
     for name in [b for b in args.backbones.split(",") if b]:
         for input in ("map", "mapless"):
             row = bench_one(name, input, graphs, args)
+            if args.official is not None and name.startswith("hivt-") and input == "map":
+                ref = bench_official(name, graphs, args)
+                row["official_same_run"] = {
+                    **ref,
+                    "train_speedup": row["train_scenes_per_s"] / ref["train_scenes_per_s"],
+                    "eval_b1_ratio": row["eval_b1_ms"] / ref["eval_b1_ms"],
+                    "eval_b32_ratio": row["eval_b32_s"] / ref["eval_b32_s"],
+                }
+                v = row["official_same_run"]
+                print(
+                    f"{name} vs official, same run: official b1 {ref['eval_b1_ms']:.2f} ms, "
+                    f"b32 {ref['eval_b32_s']:.3f} s, train {ref['train_scenes_per_s']:.1f} "
+                    f"scenes/s -> training {v['train_speedup']:.2f}x faster, batch-1 latency "
+                    f"{v['eval_b1_ratio']:.2f}x, batch-32 {v['eval_b32_ratio']:.2f}x; same "
+                    f"weights, outputs differ by at most {ref['max_abs_output_difference']:.1e}",
+                    flush=True,
+                )
             rows.append(row)
             print(
                 f"{name:>10} {input:>8}  params {row['parameters']:>10,}  "
