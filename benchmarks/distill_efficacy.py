@@ -8,10 +8,15 @@ metric, ``gap closed = (mapless - FOKD) / (mapless - teacher)`` on the seed mean
 reweighting, without decay). Results: ``benchmarks/results/distill_efficacy_<tag>.json``.
 Run folders are reused: finished runs are not trained again, interrupted ones resume.
 
-    python benchmarks/distill_efficacy.py --backbone hivt-64 \
-        --data synthetic:scenes=2000 --val-data synthetic:scenes=500,seed=1000 --epochs 8
-    python benchmarks/distill_efficacy.py --backbone hivt-64 \
-        --data av1-mini:train --val-data av1-mini:val --epochs 8
+    python benchmarks/distill_efficacy.py --backbone hivt-64 --lr 5e-3 --jobs 2 \
+        --data av1-mini:train --val-data av1-mini:val --epochs 16
+    python benchmarks/distill_efficacy.py --backbone vectornet --lr 5e-3 \
+        --data synthetic:scenes=2000 --val-data synthetic:scenes=400,seed=1000 --epochs 12
+
+A few thousand optimiser steps need a higher peak learning rate than the paper's 5e-4
+(set for ~400k steps): with 5e-4, HiVT-64 after 888 steps still predicts the focal
+agents barely moving (minFDE_6 21.9 m on AV1 mini val); with 5e-3 it passes constant
+velocity within 222 steps.
 """
 
 from __future__ import annotations
