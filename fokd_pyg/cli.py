@@ -219,6 +219,7 @@ def _demo(args: argparse.Namespace) -> int:
         quick=args.quick,
         epochs=args.epochs,
         backbone=args.backbone,
+        lr=args.lr,
     )
     return 0
 
@@ -273,6 +274,7 @@ def build_parser() -> argparse.ArgumentParser:
     demo.add_argument("--seed", type=int, default=0)
     demo.add_argument("--epochs", type=int, default=None, help="epochs per model")
     demo.add_argument("--backbone", default="track-mlp", help="e.g. track-mlp, hivt-64")
+    demo.add_argument("--lr", type=float, default=5e-4, help="peak learning rate")
     demo.add_argument("--quick", action="store_true", help="a tiny version for smoke tests")
     demo.set_defaults(func=_demo)
     return parser

@@ -34,6 +34,8 @@ def run_demo(
     quick: bool = False,
     epochs: int | None = None,
     backbone: str = "track-mlp",
+    lr: float = 5e-4,
+    threads: int | None = None,
 ) -> dict[str, Any]:
     """Run the demo into folder ``out`` and return what it printed as a dict.
 
@@ -45,7 +47,12 @@ def run_demo(
         epochs: Training epochs per model (default 10; 1 with ``quick``).
         backbone: Registered backbone. The default, TrackMLP, learns in minutes on a
             2-core CPU; HiVT needs far more optimiser steps than a few-minute budget
-            gives (``fokd demo --backbone hivt-64 --epochs 30`` for a longer run).
+            gives (``fokd demo --backbone hivt-64 --epochs 30 --lr 5e-3`` for a longer
+            run).
+        lr: Peak learning rate. With 5e-3 TrackMLP learns far more in the same steps
+            (minFDE_6 2.4-2.9 instead of 4.3-4.6), but then its mapless baseline beats its
+            teacher: its mean-pooled map branch is too weak a use of the map to teach.
+        threads: torch CPU threads (None: torch's default).
     """
     from fokd_pyg.data.registry import open_source
     from fokd_pyg.data.stats import format_stats, scene_stats
@@ -69,9 +76,11 @@ def run_demo(
         data=train_spec,
         epochs=epochs if epochs is not None else (1 if quick else 10),
         batch_size=8 if quick else 32,
+        lr=lr,
         seed=seed,
         cache_dir=str(out / "cache"),
         progress=not quick,
+        threads=threads,
     )
     print(f"== training teacher, mapless baseline and FOKD student ({base.backbone}, "
           f"{base.epochs} epochs each) ==")  # fmt: skip
