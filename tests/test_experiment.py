@@ -67,6 +67,11 @@ def test_compare_reuses_finished_runs_and_resumes_interrupted_ones(tmp_path: Pat
     resumed = compare(base, VAL, tmp_path / "runs", log=lambda _: None)
     assert {name for name, run in resumed.items() if run["seconds"] > 0} == {"mapless"}
     assert load_checkpoint(tmp_path / "runs" / "mapless" / "last.pt")["epoch"] == 1
+    # a teacher checkpoint changed in place: its old student is not reused
+    teacher = tmp_path / "runs" / "teacher" / "last.pt"
+    save_checkpoint(teacher, {**load_checkpoint(teacher), "note": "retrained"})
+    after = compare(base, VAL, tmp_path / "runs", log=lambda _: None)
+    assert {name for name, run in after.items() if run["seconds"] > 0} == {"FOKD"}
 
 
 @pytest.mark.slow

@@ -139,7 +139,8 @@ def distilled_run_config(
     config: TrainConfig, options: DistillOptions, teacher_config: TrainConfig | None = None
 ) -> TrainConfig:
     """The config a distilled run trains under and saves: ``config`` with the teacher's
-    backbone (:func:`student_config`) and ``options`` in ``distill``."""
+    backbone (:func:`student_config`) and ``options`` plus the teacher checkpoint's
+    SHA-1 (``teacher_sha1``) in ``distill``."""
     if teacher_config is None:
         teacher_config = trained_config(options.teacher)
     if teacher_config.input != "map":
@@ -148,7 +149,9 @@ def distilled_run_config(
             "a teacher must be map-based (fokd train --input map)"
         )
     out = student_config(config, teacher_config)
-    out.distill = asdict(options)
+    # the teacher's bytes, not only its path, define the run: a teacher retrained in
+    # place must not let an old student pass for its own
+    out.distill = {**asdict(options), "teacher_sha1": file_digest(options.teacher)}
     return out
 
 
