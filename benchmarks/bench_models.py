@@ -106,6 +106,16 @@ def bench_one(name: str, input: str, graphs: list, args: argparse.Namespace) -> 
     }
 
 
+def ratios(row: dict, ref: dict, scale: float = 1.0) -> dict:
+    """Training speed-up and eval latency ratios of ``row`` against ``ref``, with ``ref``
+    moved to this machine state by ``scale`` (throughput x scale, latency / scale)."""
+    return {
+        "train_speedup": row["train_scenes_per_s"] / (ref["train_scenes_per_s"] * scale),
+        "eval_b1_ratio": row["eval_b1_ms"] / (ref["eval_b1_ms"] / scale),
+        "eval_b32_ratio": row["eval_b32_s"] / (ref["eval_b32_s"] / scale),
+    }
+
+
 def bench_official(name: str, graphs: list, args: argparse.Namespace) -> dict:
     """The official HiVT of the size of backbone ``name``, timed like :func:`bench_one`,
     and the largest output difference of the library's HiVT given its weights."""
@@ -185,12 +195,7 @@ def main() -> None:
             row = bench_one(name, input, graphs, args)
             if args.official is not None and name.startswith("hivt-") and input == "map":
                 ref = bench_official(name, graphs, args)
-                row["official_same_run"] = {
-                    **ref,
-                    "train_speedup": row["train_scenes_per_s"] / ref["train_scenes_per_s"],
-                    "eval_b1_ratio": row["eval_b1_ms"] / ref["eval_b1_ms"],
-                    "eval_b32_ratio": row["eval_b32_s"] / ref["eval_b32_s"],
-                }
+                row["official_same_run"] = {**ref, **ratios(row, ref)}
                 v = row["official_same_run"]
                 print(
                     f"{name} vs official, same run: official b1 {ref['eval_b1_ms']:.2f} ms, "
@@ -213,13 +218,11 @@ def main() -> None:
         official = OFFICIAL.get(row["backbone"])
         if official and row["input"] == "map":
             scale = gflops / OFFICIAL_GFLOPS  # the official figure, moved to this machine state
+            raw = ratios(row, official)
             row["vs_official"] = {
-                "train_speedup": row["train_scenes_per_s"]
-                / (official["train_scenes_per_s"] * scale),
-                "eval_b1_ratio": row["eval_b1_ms"] / (official["eval_b1_ms"] / scale),
-                "eval_b32_ratio": row["eval_b32_s"] / (official["eval_b32_s"] / scale),
-                "train_speedup_raw": row["train_scenes_per_s"] / official["train_scenes_per_s"],
-                "eval_b1_ratio_raw": row["eval_b1_ms"] / official["eval_b1_ms"],
+                **ratios(row, official, scale),
+                "train_speedup_raw": raw["train_speedup"],
+                "eval_b1_ratio_raw": raw["eval_b1_ratio"],
             }
             v = row["vs_official"]
             print(
