@@ -48,6 +48,9 @@ def main() -> None:
     parser.add_argument("--val-limit", type=int, default=None)
     parser.add_argument("--lambda-fd", default=None, help="default: the backbone's preset")
     parser.add_argument("--lambda-od", default=None)
+    parser.add_argument(
+        "--model-kwargs", default="{}", help='backbone arguments as JSON, e.g. \'{"dropout": 0}\''
+    )
     parser.add_argument("--ablations", action="store_true")
     parser.add_argument("--live-teacher", action="store_true", help="no teacher cache")
     parser.add_argument("--device", default="cpu", choices=["cpu", "cuda"])
@@ -79,6 +82,7 @@ def main() -> None:
             batch_size=args.batch_size,
             lr=args.lr,
             seed=seed,
+            model_kwargs=json.loads(args.model_kwargs),
             device=args.device,
             limit=args.limit,
             cache_dir=args.cache_dir,

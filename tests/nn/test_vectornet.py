@@ -437,3 +437,75 @@ def test_focal_frame_makes_the_encoding_independent_of_the_scene_frame(map_sourc
 def test_unknown_frame_is_rejected() -> None:
     with pytest.raises(ValueError, match="frame must be one of"):
         VectorNet(frame="world")
+
+
+def _zoomed(graph, factor: float):
+    """``graph`` with every length (positions, displacements, lane vectors) times
+    ``factor``."""
+    moved = graph.clone()
+    agent, lane = moved["agent"], moved["lane"]
+    agent.pos, agent.x, agent.y = agent.pos * factor, agent.x * factor, agent.y * factor
+    lane.position, lane.vector = lane.position * factor, lane.vector * factor
+    return moved
+
+
+@pytest.mark.parametrize("map_source", ["lane", "proxy"])
+def test_length_scale_divides_every_coordinate_before_the_subgraphs(map_source: str) -> None:
+    graph = build_graph(random_scene(22))
+    metres = model(map_source)
+    decimetres = model(map_source, length_scale=10.0)
+    decimetres.load_state_dict(metres.state_dict())
+    zoomed = _zoomed(graph, 10.0)
+    with torch.no_grad():
+        feat, out = metres.encode(graph, metres.frame_of_scenes(graph))
+        feat_z, out_z = decimetres.encode(zoomed, decimetres.frame_of_scenes(zoomed))
+        torch.testing.assert_close(feat_z, feat, rtol=1e-4, atol=1e-5)
+        torch.testing.assert_close(out_z.global_feature, out.global_feature, rtol=1e-4, atol=1e-5)
+        # without the scale the same zoomed scene encodes differently: the unit matters
+        feat_raw, _ = metres.encode(zoomed, metres.frame_of_scenes(zoomed))
+        assert not torch.allclose(feat_raw, feat, atol=1e-3)
+
+
+def test_length_scale_must_be_positive() -> None:
+    with pytest.raises(ValueError, match="length_scale must be > 0"):
+        VectorNet(length_scale=0.0)
+
+
+def test_kept_lane_segments_split_where_segments_were_dropped() -> None:
+    graph = build_graph(random_scene(23, lane_lengths=(6, 4)))
+    keep = torch.ones(graph["lane"].num_nodes, dtype=torch.bool)
+    keep[2] = False  # inside the first lane: its kept segments form two polylines
+    keep[6:] = False  # the whole second lane
+    lanes = lane_polylines(graph, max_segments=10, keep=keep)
+    assert lanes.polyline.tolist() == [0, 0, 1, 1, 1]
+    full = lane_polylines(graph, max_segments=10)
+    torch.testing.assert_close(lanes.features, full.features[keep])
+
+
+def test_map_radius_ignores_far_lanes_and_reads_near_ones() -> None:
+    graph = build_graph(random_scene(24))
+    focal = graph["agent"].pos[int(graph["agent"].focal_index), -1]
+    lane = graph["lane"]
+    distance = (lane.position + 0.5 * lane.vector - focal).norm(dim=-1)
+    radius = float(distance.median())
+    near = model(map_radius=radius)
+    assert near.kept_lanes(graph).tolist() == (distance <= radius).tolist()
+
+    def moved(which: torch.Tensor):
+        other = graph.clone()
+        other["lane"].turn_direction = torch.where(
+            which, 2 - lane.turn_direction, lane.turn_direction
+        )
+        return other
+
+    with torch.no_grad():
+        reference = near(graph)["loc"]
+        far_changed = near(moved(distance > radius))["loc"]
+        near_changed = near(moved(distance <= radius))["loc"]
+    torch.testing.assert_close(far_changed, reference)
+    assert not torch.allclose(near_changed, reference, atol=1e-5)
+
+
+def test_map_radius_must_be_positive() -> None:
+    with pytest.raises(ValueError, match="map_radius must be > 0"):
+        VectorNet(map_radius=-1.0)

@@ -86,6 +86,15 @@ class VectorNet(nn.Module):
         dropout: Dropout on the decoder context (the paper uses none).
         min_scale: Smallest standard deviation.
         frame: ``"focal"`` or ``"scene"``, see above.
+        length_scale: Metres per unit of the vector coordinates fed to the subgraphs
+            (start and end points are divided by it). Every subgraph layer starts with
+            ``LayerNorm(Linear(v))``, which is blind to the scale of ``v`` wherever the
+            coordinates dwarf the bias and the categorical features, so in raw metres a
+            lane 5 m ahead and one 50 m ahead in the same direction look alike; units of
+            ``length_scale`` metres keep distances visible.
+        map_radius: If set, only lane segments whose midpoint lies within this many
+            metres of the scene's focal agent (at ``T_obs - 1``) become map polylines
+            (needs ``agent.focal_index``); None: every lane segment of the graph.
     """
 
     output_distribution = "gaussian"
@@ -104,6 +113,8 @@ class VectorNet(nn.Module):
         dropout: float = 0.0,
         min_scale: float = 1e-3,
         frame: str = "focal",
+        length_scale: float = 1.0,
+        map_radius: float | None = None,
     ) -> None:
         super().__init__()
         if map_source not in MAP_SOURCES:
@@ -111,6 +122,12 @@ class VectorNet(nn.Module):
         if frame not in FRAMES:
             raise ValueError(f"frame must be one of {FRAMES}, got {frame!r}")
         self.frame = frame
+        if not length_scale > 0:
+            raise ValueError(f"length_scale must be > 0, got {length_scale}")
+        self.length_scale = float(length_scale)
+        if map_radius is not None and not map_radius > 0:
+            raise ValueError(f"map_radius must be > 0 or None, got {map_radius}")
+        self.map_radius = map_radius
         if max_lane_segments < 1:
             raise ValueError(f"max_lane_segments must be >= 1, got {max_lane_segments}")
         self.map_source = map_source
@@ -147,6 +164,21 @@ class VectorNet(nn.Module):
         focal = agent.focal_index.view(-1)
         return agent.pos[focal, -1], agent.heading[focal]
 
+    def kept_lanes(self, data: HeteroData) -> Tensor | None:
+        """``[L]`` bool, the lane segments within ``map_radius`` of their scene's focal
+        agent, or None without ``map_radius``."""
+        if self.map_radius is None:
+            return None
+        agent, lane = data["agent"], data["lane"]
+        if "focal_index" not in agent:
+            raise ValueError(
+                f"VectorNet(map_radius=...) needs agent.focal_index (scenes {scene_ids(data)})"
+            )
+        focal_pos = agent.pos[agent.focal_index.view(-1), -1]  # [B, 2]
+        middle = lane.position + 0.5 * lane.vector
+        distance = (middle - focal_pos[node_batch(data, "lane")]).norm(dim=-1)
+        return distance <= self.map_radius
+
     def encode(
         self, data: HeteroData, frame: tuple[Tensor, Tensor] | None = None
     ) -> tuple[Tensor, GlobalGraphOutput]:
@@ -155,6 +187,7 @@ class VectorNet(nn.Module):
         agents = agent_polylines(data)
         if frame is not None:
             agents = _into_frame(agents, agents.batch[agents.polyline], frame)
+        agents = _scaled(agents, self.length_scale)
         agent_feat = self.agent_subgraph(agents.features, agents.polyline, agents.num_polylines)
         if self.lane_subgraph is None:
             return agent_feat, self.global_graph(agent_feat, agents.batch)
@@ -163,9 +196,10 @@ class VectorNet(nn.Module):
                 "VectorNet(map_source='lane') is a map-based teacher and needs 'lane' nodes, "
                 f"but the batch has no 'lane' node type (scenes {scene_ids(data)})"
             )
-        lanes = lane_polylines(data, self.max_lane_segments)
+        lanes = lane_polylines(data, self.max_lane_segments, self.kept_lanes(data))
         if frame is not None:
             lanes = _into_frame(lanes, lanes.batch[lanes.polyline], frame)
+        lanes = _scaled(lanes, self.length_scale)
         lane_feat = self.lane_subgraph(lanes.features, lanes.polyline, lanes.num_polylines)
         return agent_feat, self.global_graph(agent_feat, agents.batch, lane_feat, lanes.batch)
 
@@ -203,4 +237,14 @@ def _into_frame(polylines: Polylines, scene: Tensor, frame: tuple[Tensor, Tensor
     start = rotate_into(feats[:, 0:2] - center, cos, sin)
     end = rotate_into(feats[:, 2:4] - center, cos, sin)
     features = torch.cat([start, end, feats[:, 4:]], dim=-1)
+    return Polylines(features, polylines.polyline, polylines.batch)
+
+
+def _scaled(polylines: Polylines, length_scale: float) -> Polylines:
+    """``polylines`` with start / end points (feature columns 0-3) divided by
+    ``length_scale``."""
+    if length_scale == 1.0:
+        return polylines
+    feats = polylines.features
+    features = torch.cat([feats[:, 0:4] / length_scale, feats[:, 4:]], dim=-1)
     return Polylines(features, polylines.polyline, polylines.batch)

@@ -145,25 +145,30 @@ def lane_chunks(lane_id: Tensor, batch: Tensor, max_segments: int) -> Tensor:
     return torch.cumsum(new_chunk.long(), 0) - 1
 
 
-def lane_polylines(data: HeteroData, max_segments: int) -> Polylines:
-    """Lane polylines (see :func:`lane_chunks`) from the ``lane`` nodes of ``data``."""
+def lane_polylines(data: HeteroData, max_segments: int, keep: Tensor | None = None) -> Polylines:
+    """Lane polylines (see :func:`lane_chunks`) from the ``lane`` nodes of ``data``.
+
+    Args:
+        data: A graph or batch with ``lane`` nodes.
+        max_segments: Most segments of one polyline.
+        keep: ``[L]`` bool, the lane segments to use (None: all); a lane whose kept
+            segments are not contiguous is split where segments were dropped.
+    """
     lane = data["lane"]
-    position, vector = lane.position, lane.vector
     batch = node_batch(data, "lane")
-    polyline = lane_chunks(lane.lane_id, batch, max_segments)
+    position, vector, lane_id = lane.position, lane.vector, lane.lane_id
+    codes = _one_hot(lane.turn_direction, NUM_TURN_DIRECTIONS, "lane.turn_direction", data)
+    flags = [lane.is_intersection.unsqueeze(-1), codes, lane.traffic_control.unsqueeze(-1)]
+    if keep is not None:
+        index = keep.nonzero().view(-1)
+        # a dropped segment inside a lane splits it: number the kept runs
+        run = torch.cumsum(torch.ones_like(keep, dtype=torch.long) - keep.long(), 0)
+        position, vector, batch = position[index], vector[index], batch[index]
+        lane_id = lane_id[index] * (keep.numel() + 1) + run[index]
+        flags = [f[index] for f in flags]
+    polyline = lane_chunks(lane_id, batch, max_segments)
     dtype = position.dtype
-    features = torch.cat(
-        [
-            position,
-            position + vector,
-            lane.is_intersection.to(dtype).unsqueeze(-1),
-            _one_hot(lane.turn_direction, NUM_TURN_DIRECTIONS, "lane.turn_direction", data).to(
-                dtype
-            ),
-            lane.traffic_control.to(dtype).unsqueeze(-1),
-        ],
-        dim=-1,
-    )
+    features = torch.cat([position, position + vector] + [f.to(dtype) for f in flags], dim=-1)
     first = torch.ones_like(polyline, dtype=torch.bool)
     first[1:] = polyline[1:] != polyline[:-1]  # polylines are contiguous runs
     return Polylines(features, polyline, batch[first])
