@@ -49,7 +49,7 @@ def main() -> None:
     parser.add_argument("--lambda-fd", default=None, help="default: the backbone's preset")
     parser.add_argument("--lambda-od", default=None)
     parser.add_argument(
-        "--model-kwargs", default="{}", help='backbone arguments as JSON, e.g. \'{"dropout": 0}\''
+        "--model-kwargs", default="{}", help="backbone arguments as JSON, e.g. '{\"dropout\": 0}'"
     )
     parser.add_argument("--ablations", action="store_true")
     parser.add_argument("--live-teacher", action="store_true", help="no teacher cache")
