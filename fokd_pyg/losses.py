@@ -46,6 +46,7 @@ from fokd_pyg.shapes import check_modes_and_target
 __all__ = [
     "DISTRIBUTIONS",
     "agent_frame_targets",
+    "training_targets",
     "best_mode",
     "gaussian_nll",
     "laplace_nll",
@@ -198,6 +199,14 @@ def agent_frame_targets(batch: object, num_obs: int | None = None) -> tuple[Tens
         [y[..., 0] * cos + y[..., 1] * sin, -y[..., 0] * sin + y[..., 1] * cos], -1
     )
     return rotated, valid
+
+
+def training_targets(model: object, batch: object) -> tuple[Tensor, Tensor]:
+    """``(y [N, T_fut, 2], valid [N, T_fut])`` that ``model`` is trained on:
+    ``model.targets(batch)`` where the model defines it (a VectorNet trained on focal
+    agents only masks the others out), else :func:`agent_frame_targets`."""
+    own = getattr(model, "targets", None)
+    return own(batch) if callable(own) else agent_frame_targets(batch)
 
 
 def _check_shapes(loc: Tensor, y: Tensor, valid: Tensor) -> None:

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 from torch import Tensor, nn
 
-from fokd_pyg.losses import agent_frame_targets, prediction_loss
+from fokd_pyg.losses import prediction_loss, training_targets
 
 __all__ = ["PredictionObjective", "predictor_of"]
 
@@ -28,7 +28,7 @@ class PredictionObjective(nn.Module):
 
     def forward(self, batch: object, epoch: int = 0) -> dict[str, Tensor]:
         out = self.model(batch)
-        y, valid = agent_frame_targets(batch)
+        y, valid = training_targets(self.model, batch)
         losses = prediction_loss(out, y, valid, self.model.output_distribution)
         return {"loss": losses["loss"], "reg": losses["reg"], "cls": losses["cls"]}
 

@@ -43,7 +43,7 @@ from torch import Tensor, nn
 from fokd_pyg.distill.feature import FeatureDistillation
 from fokd_pyg.distill.output import OutputDistillation
 from fokd_pyg.distill.schedule import Schedule, parse_schedule
-from fokd_pyg.losses import agent_frame_targets, prediction_loss
+from fokd_pyg.losses import prediction_loss, training_targets
 from fokd_pyg.nn.taps import TapRecorder, find_taps
 
 __all__ = ["DEFAULT_FEATURE_TAPS", "Distiller", "TeacherOutputs"]
@@ -259,8 +259,7 @@ class Distiller(nn.Module):
         """``(y [N, T, 2], valid [N, T])`` of ``batch`` in the agents' frames."""
         if self._targets is not None:
             return self._targets(batch)
-        own = getattr(self.student, "targets", None)
-        return own(batch) if callable(own) else agent_frame_targets(batch)
+        return training_targets(self.student, batch)
 
     def run_teacher(self, batch: Any) -> TeacherOutputs:
         """The teacher's taps and outputs on ``batch`` (eval mode, no grad, detached)."""

@@ -171,7 +171,9 @@ def dense_reference(graph: GlobalGraph, agent, agent_batch, lanes, lane_batch):
         q = graph.lin_q(a)
         keys = torch.cat([graph.lin_k(a), graph.lin_k(m)])
         values = torch.cat([graph.lin_v(a), graph.lin_v(m)])
-        w = torch.softmax(q @ keys.t() / math.sqrt(q.shape[1]), dim=1)  # [n, n + m]
+        scale = graph.attention.score_scale
+        scale = 1.0 / math.sqrt(q.shape[1]) if scale is None else scale
+        w = torch.softmax(q @ keys.t() * scale, dim=1)  # [n, n + m]
         wa, wm = w[:, : a.shape[0]], w[:, a.shape[0] :]
         fa = wa @ values[: a.shape[0]] / wa.sum(1, keepdim=True)
         fm = wm @ values[a.shape[0] :] / wm.sum(1, keepdim=True).clamp_min(1e-300)
@@ -179,9 +181,12 @@ def dense_reference(graph: GlobalGraph, agent, agent_batch, lanes, lane_batch):
     return [torch.cat(parts) for parts in zip(*out)]
 
 
-def test_joint_softmax_decomposition_float64_with_a_scene_without_map() -> None:
+@pytest.mark.parametrize("score_scale", [None, 1.0])
+def test_joint_softmax_decomposition_float64_with_a_scene_without_map(
+    score_scale: float | None,
+) -> None:
     torch.manual_seed(0)
-    graph = GlobalGraph(12, 8).double()
+    graph = GlobalGraph(12, 8, score_scale=score_scale).double()
     agent_batch = torch.tensor([0, 0, 0, 1, 1, 2])
     lane_batch = torch.tensor([0, 0, 0, 0, 2, 2])  # scene 1 has no map polyline
     agent, lanes = torch.randn(6, 12).double(), torch.randn(6, 12).double()
@@ -509,3 +514,36 @@ def test_map_radius_ignores_far_lanes_and_reads_near_ones() -> None:
 def test_map_radius_must_be_positive() -> None:
     with pytest.raises(ValueError, match="map_radius must be > 0"):
         VectorNet(map_radius=-1.0)
+
+
+def test_focal_training_reads_only_the_focal_agents_future() -> None:
+    from fokd_pyg.losses import agent_frame_targets
+    from fokd_pyg.objective import PredictionObjective
+
+    data = batch_of([random_scene(30, name="a"), random_scene(31, name="b")])
+    focal = data["agent"].focal_index.view(-1)
+    y_all, valid_all = agent_frame_targets(data)
+    y, valid = model(train_agents="focal").targets(data)
+    torch.testing.assert_close(y, y_all)
+    expected = torch.zeros_like(valid_all)
+    expected[focal] = valid_all[focal]
+    assert valid.tolist() == expected.tolist() and bool(valid[focal].any())
+    assert model(train_agents="all").targets(data)[1].tolist() == valid_all.tolist()
+
+    objective = PredictionObjective(model(train_agents="focal"))
+    others = torch.ones(data["agent"].num_nodes, dtype=torch.bool)
+    others[focal] = False
+    with torch.no_grad():
+        loss = objective(data)["loss"]
+        moved = data.clone()
+        moved["agent"].y = torch.where(
+            others[:, None, None], data["agent"].y + 5.0, data["agent"].y
+        )
+        assert torch.equal(objective(moved)["loss"], loss)  # other agents: ignored
+        moved["agent"].y = data["agent"].y + 5.0
+        assert not torch.allclose(objective(moved)["loss"], loss)  # the focal agents count
+
+
+def test_unknown_train_agents_is_rejected() -> None:
+    with pytest.raises(ValueError, match="train_agents must be one of"):
+        VectorNet(train_agents="av")

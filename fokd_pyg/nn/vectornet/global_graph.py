@@ -96,8 +96,9 @@ class JointSoftmaxAttention(MessagePassing):
     over map keys; the weights themselves are summed per branch.
     """
 
-    def __init__(self) -> None:
+    def __init__(self, score_scale: float | None = None) -> None:
         super().__init__(aggr="add", node_dim=0)
+        self.score_scale = score_scale
         self._weights: Tensor | None = None
 
     def forward(
@@ -142,7 +143,10 @@ class JointSoftmaxAttention(MessagePassing):
         size_i: int | None,
     ) -> Tensor:
         """``[E, 3 D + 2]``: ``w f``, ``w f`` of agent keys, of map keys, ``w`` per branch."""
-        score = (query_i * key_j).sum(-1) / math.sqrt(query_i.shape[-1])
+        scale = self.score_scale
+        if scale is None:
+            scale = 1.0 / math.sqrt(query_i.shape[-1])
+        score = (query_i * key_j).sum(-1) * scale
         weights = softmax(score, index, ptr, size_i)  # [E]
         self._weights = weights
         w = weights.unsqueeze(-1)
@@ -162,7 +166,9 @@ class GlobalGraph(nn.Module):
             their own key / value projections; the map input must then be None.
     """
 
-    def __init__(self, in_dim: int, dim: int, second_branch: bool = False) -> None:
+    def __init__(
+        self, in_dim: int, dim: int, second_branch: bool = False, score_scale: float | None = None
+    ) -> None:
         super().__init__()
         self.lin_q = nn.Linear(in_dim, dim)
         self.lin_k = nn.Linear(in_dim, dim)
@@ -171,7 +177,7 @@ class GlobalGraph(nn.Module):
         if second_branch:
             self.lin_k_agent_map = nn.Linear(in_dim, dim)
             self.lin_v_agent_map = nn.Linear(in_dim, dim)
-        self.attention = JointSoftmaxAttention()
+        self.attention = JointSoftmaxAttention(score_scale)
 
     def forward(
         self,

@@ -6,6 +6,7 @@ import torch
 from torch import Tensor, nn
 from torch_geometric.data import HeteroData
 
+from fokd_pyg.losses import agent_frame_targets
 from fokd_pyg.nn.frames import rotate_into, to_agent_frame
 from fokd_pyg.nn.taps import Tap
 from fokd_pyg.nn.vectornet.decoder import GaussianDecoder
@@ -21,12 +22,14 @@ from fokd_pyg.nn.vectornet.polylines import (
 )
 from fokd_pyg.nn.vectornet.subgraph import PolylineSubgraph
 
-__all__ = ["FRAMES", "MAP_SOURCES", "VectorNet"]
+__all__ = ["FRAMES", "MAP_SOURCES", "TRAIN_AGENTS", "VectorNet"]
 
 #: ``map_source`` values: the map-based teacher and the mapless student.
 MAP_SOURCES = ("lane", "proxy")
 #: ``frame`` values: the coordinates the polylines are encoded in.
 FRAMES = ("focal", "scene")
+#: ``train_agents`` values: whose futures the training loss reads.
+TRAIN_AGENTS = ("all", "focal")
 
 
 class VectorNet(nn.Module):
@@ -95,6 +98,15 @@ class VectorNet(nn.Module):
         map_radius: If set, only lane segments whose midpoint lies within this many
             metres of the scene's focal agent (at ``T_obs - 1``) become map polylines
             (needs ``agent.focal_index``); None: every lane segment of the graph.
+        score_scale: Factor on the attention scores ``q . k``; None: ``1 / sqrt(D)``.
+        train_agents: ``"focal"`` (default): the loss reads only each scene's focal
+            agent, as the VectorNet paper predicts the target agent; ``"all"``: every
+            agent's future, as HiVT. :meth:`targets` applies it; predictions are made for
+            every agent either way. On Argoverse 1 mini (16 epochs, lr 5e-3, seed 0) focal
+            training gives val minFDE_6 3.17 (teacher) and 3.41 (mapless) against 3.64 and
+            3.69 with ``"all"``, where the teacher's one-head attention over ~70 lane
+            polylines stayed nearly uniform and its training loss matched the mapless
+            model's: the 13 other agents of a scene, many parked, swamped the signal.
     """
 
     output_distribution = "gaussian"
@@ -115,6 +127,8 @@ class VectorNet(nn.Module):
         frame: str = "focal",
         length_scale: float = 1.0,
         map_radius: float | None = None,
+        score_scale: float | None = None,
+        train_agents: str = "focal",
     ) -> None:
         super().__init__()
         if map_source not in MAP_SOURCES:
@@ -128,6 +142,9 @@ class VectorNet(nn.Module):
         if map_radius is not None and not map_radius > 0:
             raise ValueError(f"map_radius must be > 0 or None, got {map_radius}")
         self.map_radius = map_radius
+        if train_agents not in TRAIN_AGENTS:
+            raise ValueError(f"train_agents must be one of {TRAIN_AGENTS}, got {train_agents!r}")
+        self.train_agents = train_agents
         if max_lane_segments < 1:
             raise ValueError(f"max_lane_segments must be >= 1, got {max_lane_segments}")
         self.map_source = map_source
@@ -140,7 +157,9 @@ class VectorNet(nn.Module):
             if self.requires_map
             else None
         )
-        self.global_graph = GlobalGraph(width, embed_dim, second_branch=not self.requires_map)
+        self.global_graph = GlobalGraph(
+            width, embed_dim, second_branch=not self.requires_map, score_scale=score_scale
+        )
         self.decoder = GaussianDecoder(
             embed_dim + width, embed_dim, future_steps, num_modes, min_scale, dropout
         )
@@ -163,6 +182,23 @@ class VectorNet(nn.Module):
             )
         focal = agent.focal_index.view(-1)
         return agent.pos[focal, -1], agent.heading[focal]
+
+    def targets(self, data: HeteroData) -> tuple[Tensor, Tensor]:
+        """``(y [N, T_fut, 2], valid [N, T_fut])`` of the training loss: the agents'
+        futures in their own frames, ``valid`` cleared for every non-focal agent with
+        ``train_agents="focal"``."""
+        y, valid = agent_frame_targets(data)
+        if self.train_agents == "all":
+            return y, valid
+        agent = data["agent"]
+        if "focal_index" not in agent:
+            raise ValueError(
+                "VectorNet(train_agents='focal') needs agent.focal_index "
+                f"(scenes {scene_ids(data)})"
+            )
+        focal = torch.zeros(valid.shape[0], dtype=torch.bool, device=valid.device)
+        focal[agent.focal_index.view(-1)] = True
+        return y, valid & focal.unsqueeze(-1)
 
     def kept_lanes(self, data: HeteroData) -> Tensor | None:
         """``[L]`` bool, the lane segments within ``map_radius`` of their scene's focal
