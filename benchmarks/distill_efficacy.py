@@ -108,8 +108,19 @@ def main() -> None:
         }
         for name in names
     }
+    spread = {
+        name: {
+            key: statistics.stdev(per_seed[s][name]["metrics"][key] for s in seeds)
+            for key in per_seed[seeds[0]][name]["metrics"]
+        }
+        for name in names
+        if len(seeds) > 1
+    }
     print(f"\n{args.backbone}: {args.data} -> {args.val_data}, {args.epochs} epochs, seeds {seeds}")
     print(format_metrics(table))
+    if spread:
+        print("standard deviation over the seeds:")
+        print(format_metrics(spread))
     closed = {}
     for name in names[2:]:
         closed[name] = gap_closed(table["teacher"], table["mapless"], table[name])
@@ -123,6 +134,7 @@ def main() -> None:
         "seeds": seeds,
         "wall_seconds": wall,
         "mean": table,
+        "std": spread,
         "gap_closed": closed,
         "per_seed": {str(k): v for k, v in per_seed.items()},
     }
