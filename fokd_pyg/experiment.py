@@ -35,11 +35,16 @@ ABLATIONS: dict[str, dict[str, Any]] = {
 def gap_closed(
     teacher: dict[str, float], mapless: dict[str, float], student: dict[str, float]
 ) -> dict[str, float | None]:
-    """Per metric ``(mapless - student) / (mapless - teacher)``; None where there is no gap."""
+    """Per metric ``(mapless - student) / (mapless - teacher)``.
+
+    Every metric is lower-is-better. None where there is no gap to close: the teacher is
+    not better than the mapless model (a ratio over a negative gap would read as progress
+    whenever the student lies between the two).
+    """
     out: dict[str, float | None] = {}
     for key in teacher:
         gap = mapless[key] - teacher[key]
-        out[key] = (mapless[key] - student[key]) / gap if abs(gap) > 1e-12 else None
+        out[key] = (mapless[key] - student[key]) / gap if gap > 1e-12 else None
     return out
 
 

@@ -28,12 +28,13 @@ def _base(tmp_path: Path, **overrides: object) -> TrainConfig:
 
 
 def test_gap_closed_per_metric_and_none_without_gap() -> None:
-    teacher = {"minFDE_6": 1.0, "MR_6": 0.2}
-    mapless = {"minFDE_6": 2.0, "MR_6": 0.2}
-    student = {"minFDE_6": 1.25, "MR_6": 0.1}
+    teacher = {"minFDE_6": 1.0, "MR_6": 0.2, "minADE_6": 1.5}
+    mapless = {"minFDE_6": 2.0, "MR_6": 0.2, "minADE_6": 1.0}
+    student = {"minFDE_6": 1.25, "MR_6": 0.1, "minADE_6": 1.2}
     closed = gap_closed(teacher, mapless, student)
     assert closed["minFDE_6"] == pytest.approx(0.75)
-    assert closed["MR_6"] is None
+    assert closed["MR_6"] is None  # no gap
+    assert closed["minADE_6"] is None  # the teacher is worse: nothing to close
 
 
 def _interrupt_after_first_epoch(ckpt: Path) -> None:
