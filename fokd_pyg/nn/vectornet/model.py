@@ -104,9 +104,8 @@ class VectorNet(nn.Module):
             agent's future, as HiVT. :meth:`targets` applies it; predictions are made for
             every agent either way. On Argoverse 1 mini (16 epochs, lr 5e-3, seed 0) focal
             training gives val minFDE_6 3.17 (teacher) and 3.41 (mapless) against 3.64 and
-            3.69 with ``"all"``, where the teacher's one-head attention over ~70 lane
-            polylines stayed nearly uniform and its training loss matched the mapless
-            model's: the 13 other agents of a scene, many parked, swamped the signal.
+            3.69 with ``"all"``; over three seeds the teacher still varies by +-0.38 m
+            (README, "Distillation efficacy").
     """
 
     output_distribution = "gaussian"
