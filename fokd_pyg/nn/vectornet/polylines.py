@@ -162,7 +162,7 @@ def lane_polylines(data: HeteroData, max_segments: int, keep: Tensor | None = No
     if keep is not None:
         index = keep.nonzero().view(-1)
         # a dropped segment inside a lane splits it: number the kept runs
-        run = torch.cumsum(torch.ones_like(keep, dtype=torch.long) - keep.long(), 0)
+        run = torch.cumsum((~keep).long(), 0)  # [L] segments dropped so far
         position, vector, batch = position[index], vector[index], batch[index]
         lane_id = lane_id[index] * (keep.numel() + 1) + run[index]
         flags = [f[index] for f in flags]
