@@ -175,11 +175,7 @@ class VectorNet(nn.Module):
         if self.frame == "scene":
             return None
         agent = data["agent"]
-        if "focal_index" not in agent:
-            raise ValueError(
-                f"VectorNet(frame='focal') needs agent.focal_index (scenes {scene_ids(data)})"
-            )
-        focal = agent.focal_index.view(-1)
+        focal = _focal_index(data, "frame='focal'")
         return agent.pos[focal, -1], agent.heading[focal]
 
     def targets(self, data: HeteroData) -> tuple[Tensor, Tensor]:
@@ -189,14 +185,8 @@ class VectorNet(nn.Module):
         y, valid = agent_frame_targets(data)
         if self.train_agents == "all":
             return y, valid
-        agent = data["agent"]
-        if "focal_index" not in agent:
-            raise ValueError(
-                "VectorNet(train_agents='focal') needs agent.focal_index "
-                f"(scenes {scene_ids(data)})"
-            )
         focal = torch.zeros(valid.shape[0], dtype=torch.bool, device=valid.device)
-        focal[agent.focal_index.view(-1)] = True
+        focal[_focal_index(data, "train_agents='focal'")] = True
         return y, valid & focal.unsqueeze(-1)
 
     def kept_lanes(self, data: HeteroData) -> Tensor | None:
@@ -204,12 +194,8 @@ class VectorNet(nn.Module):
         agent, or None without ``map_radius``."""
         if self.map_radius is None:
             return None
-        agent, lane = data["agent"], data["lane"]
-        if "focal_index" not in agent:
-            raise ValueError(
-                f"VectorNet(map_radius=...) needs agent.focal_index (scenes {scene_ids(data)})"
-            )
-        focal_pos = agent.pos[agent.focal_index.view(-1), -1]  # [B, 2]
+        lane = data["lane"]
+        focal_pos = data["agent"].pos[_focal_index(data, "map_radius=..."), -1]  # [B, 2]
         middle = lane.position + 0.5 * lane.vector
         distance = (middle - focal_pos[node_batch(data, "lane")]).norm(dim=-1)
         return distance <= self.map_radius
@@ -273,6 +259,14 @@ def _into_frame(polylines: Polylines, scene: Tensor, frame: tuple[Tensor, Tensor
     end = rotate_into(feats[:, 2:4] - center, cos, sin)
     features = torch.cat([start, end, feats[:, 4:]], dim=-1)
     return Polylines(features, polylines.polyline, polylines.batch)
+
+
+def _focal_index(data: HeteroData, option: str) -> Tensor:
+    """``[B]`` focal agent of every scene; ``option`` names what needs it in the error."""
+    agent = data["agent"]
+    if "focal_index" not in agent:
+        raise ValueError(f"VectorNet({option}) needs agent.focal_index (scenes {scene_ids(data)})")
+    return agent.focal_index.view(-1)
 
 
 def _scaled(polylines: Polylines, length_scale: float) -> Polylines:
