@@ -106,6 +106,10 @@ def compare(
 
     A run folder that already holds the same run is reused: finished runs are not
     trained again and interrupted ones resume, so a stopped comparison continues.
+    Runs live in ``root/<name>``; students distilled with ``lambda_fd`` / ``lambda_od``
+    given in ``distill_options`` in ``root/<name>_lambda_od-<spec>`` (and so on), so that
+    a comparison with other weights reuses the teacher and the mapless run and keeps
+    the students of the backbone's weights.
 
     Args:
         jobs: Runs trained at once after the teacher (which goes first: the students
@@ -118,9 +122,15 @@ def compare(
         ``seconds`` is 0 for a run found finished.
     """
     root = Path(root)
+    # students distilled with other weights than the backbone's get folders of their own
+    weights = "".join(
+        f"_{key}-{value}"
+        for key in ("lambda_fd", "lambda_od")
+        if (value := (distill_options or {}).get(key)) is not None
+    )
 
-    def folder(name: str) -> Path:
-        return root / re.sub(r"\W+", "-", name.lower())
+    def folder(name: str, suffix: str = "") -> Path:
+        return root / re.sub(r"\W+", "-", (name + suffix).lower())
 
     runs: dict[str, dict[str, Any]] = {}
     teacher_cfg = replace(base, input="map", out=str(folder("teacher")))
@@ -136,7 +146,7 @@ def compare(
         options = DistillOptions(
             teacher=runs["teacher"]["ckpt"], **{**(distill_options or {}), **flags}
         )
-        pending[name] = (replace(base, out=str(folder(name))), options)
+        pending[name] = (replace(base, out=str(folder(name, weights))), options)
     if jobs > 1:
         threads = max(1, (base.threads or torch.get_num_threads()) // jobs)
         context = multiprocessing.get_context("spawn")
@@ -146,11 +156,12 @@ def compare(
                 for name, (cfg, opt) in pending.items()
             }
             for name, future in futures.items():
-                runs[name] = {"seconds": future.result(), "ckpt": str(folder(name) / "last.pt")}
+                ckpt = str(Path(pending[name][0].out) / "last.pt")
+                runs[name] = {"seconds": future.result(), "ckpt": ckpt}
                 log(f"{name}: trained in {runs[name]['seconds']:.0f} s")
     else:
         for name, (cfg, opt) in pending.items():
-            runs[name] = {"seconds": _run_one(cfg, opt), "ckpt": str(folder(name) / "last.pt")}
+            runs[name] = {"seconds": _run_one(cfg, opt), "ckpt": str(Path(cfg.out) / "last.pt")}
             log(f"{name}: trained in {runs[name]['seconds']:.0f} s")
     val_config = TrainConfig(**{**asdict(base), "limit": None})
     val = load_dataset(val_data, val_config, val_limit, progress=base.progress)

@@ -83,3 +83,20 @@ def test_compare_with_two_jobs_matches_one_job(tmp_path: Path) -> None:
     for name in one:
         for key, value in one[name]["metrics"].items():
             assert two[name]["metrics"][key] == pytest.approx(value, rel=1e-4, abs=1e-5)
+
+
+def test_compare_with_other_weights_keeps_both_students(tmp_path: Path) -> None:
+    base = _base(tmp_path)
+    default = compare(base, VAL, tmp_path / "runs", log=lambda _: None)
+    weighted = compare(
+        base, VAL, tmp_path / "runs", distill_options={"lambda_od": "5,0.1@10"}, log=lambda _: None
+    )
+    assert weighted["teacher"]["seconds"] == 0 and weighted["mapless"]["seconds"] == 0
+    assert weighted["FOKD"]["seconds"] > 0
+    assert Path(weighted["FOKD"]["ckpt"]).parent.name == "fokd_lambda_od-5-0-1-10"
+    saved = load_checkpoint(weighted["FOKD"]["ckpt"])["config"]["distill"]
+    assert saved["lambda_od"] == "5,0.1@10"
+    # the student of the backbone's weights is still there, untouched
+    again = compare(base, VAL, tmp_path / "runs", log=lambda _: None)
+    assert again["FOKD"]["seconds"] == 0
+    assert again["FOKD"]["metrics"] == default["FOKD"]["metrics"]
