@@ -7,11 +7,15 @@ metric, ``gap closed = (mapless - FOKD) / (mapless - teacher)`` on the seed mean
 ``--ablations`` adds FOKD variants (feature KD only, output KD only, without variational
 reweighting, without decay). Results: ``benchmarks/results/distill_efficacy_<tag>.json``.
 Run folders are reused: finished runs are not trained again, interrupted ones resume.
+With ``--lambda-fd`` / ``--lambda-od`` the students get folders and a results file of
+their own (``..._lambda_od-5-0-1-10.json``) beside those of the backbone's weights, and the
+teacher and mapless runs of the same tag are reused.
 
     python benchmarks/distill_efficacy.py --backbone hivt-64 --lr 5e-3 --jobs 2 \
-        --data av1-mini:train --val-data av1-mini:val --epochs 16
-    python benchmarks/distill_efficacy.py --backbone vectornet --lr 5e-3 \
-        --data synthetic:scenes=2000 --val-data synthetic:scenes=400,seed=1000 --epochs 12
+        --data av1-mini:train --val-data av1-mini:val --epochs 14 --threads 2
+    python benchmarks/distill_efficacy.py --backbone vectornet --lr 2e-3 --jobs 2 \
+        --data av1-mini:train --val-data av1-mini:val --epochs 16 --seeds 0,1,2 \
+        --tag vectornet_av1-mini_lr2e-3 --lambda-od 5,0.1@10
 
 A few thousand optimiser steps need a higher peak learning rate than the paper's 5e-4
 (set for ~400k steps): with 5e-4, HiVT-64 after 888 steps still predicts the focal
@@ -139,7 +143,10 @@ def main() -> None:
         "per_seed": {str(k): v for k, v in per_seed.items()},
     }
     RESULTS.mkdir(parents=True, exist_ok=True)
-    out = RESULTS / f"distill_efficacy_{tag}.json"
+    # other distillation weights: the same run folder (teacher and mapless reused), its
+    # own results file
+    weights = "".join(f"_{k}-{v}" for k, v in options.items() if k.startswith("lambda"))
+    out = RESULTS / f"distill_efficacy_{tag}{re.sub(r'[^A-Za-z0-9_]+', '-', weights)}.json"
     tmp = out.with_suffix(".tmp")
     tmp.write_text(json.dumps(result, indent=2))
     tmp.replace(out)
