@@ -12,7 +12,7 @@ their own (``..._lambda_od-5-0-1-10.json``) beside those of the backbone's weigh
 teacher and mapless runs of the same tag are reused.
 
     python benchmarks/distill_efficacy.py --backbone hivt-64 --lr 5e-3 --jobs 2 \
-        --data av1-mini:train --val-data av1-mini:val --epochs 14 --threads 2
+        --data av1-mini:train --val-data av1-mini:val --epochs 12 --threads 2
     python benchmarks/distill_efficacy.py --backbone vectornet --lr 2e-3 --jobs 2 \
         --data av1-mini:train --val-data av1-mini:val --epochs 16 --seeds 0,1,2 \
         --tag vectornet_av1-mini_lr2e-3 --lambda-od 5,0.1@10
