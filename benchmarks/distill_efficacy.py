@@ -33,7 +33,7 @@ import time
 from pathlib import Path
 
 from fokd_pyg.evaluate import format_metrics
-from fokd_pyg.experiment import ABLATIONS, compare, gap_closed
+from fokd_pyg.experiment import ABLATIONS, compare, gap_closed, weights_tag
 from fokd_pyg.train import TrainConfig
 
 RESULTS = Path(__file__).parent / "results"
@@ -145,8 +145,7 @@ def main() -> None:
     RESULTS.mkdir(parents=True, exist_ok=True)
     # other distillation weights: the same run folder (teacher and mapless reused), its
     # own results file
-    weights = "".join(f"_{k}-{v}" for k, v in options.items() if k.startswith("lambda"))
-    out = RESULTS / f"distill_efficacy_{tag}{re.sub(r'[^A-Za-z0-9_]+', '-', weights)}.json"
+    out = RESULTS / f"distill_efficacy_{tag}{weights_tag(options)}.json"
     tmp = out.with_suffix(".tmp")
     tmp.write_text(json.dumps(result, indent=2))
     tmp.replace(out)

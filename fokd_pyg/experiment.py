@@ -20,7 +20,14 @@ from fokd_pyg.distill.run import DistillOptions, distill, distilled_run_config
 from fokd_pyg.evaluate import evaluate
 from fokd_pyg.train import TrainConfig, load_dataset, load_trained, train
 
-__all__ = ["ABLATIONS", "RUN_DEFINING_FIELDS", "compare", "gap_closed", "reusable_run"]
+__all__ = [
+    "ABLATIONS",
+    "RUN_DEFINING_FIELDS",
+    "compare",
+    "gap_closed",
+    "reusable_run",
+    "weights_tag",
+]
 
 #: FOKD variants: name -> DistillOptions overrides.
 ABLATIONS: dict[str, dict[str, Any]] = {
@@ -46,6 +53,14 @@ def gap_closed(
         gap = mapless[key] - teacher[key]
         out[key] = (mapless[key] - student[key]) / gap if gap > 1e-12 else None
     return out
+
+
+def weights_tag(distill_options: dict[str, Any] | None) -> str:
+    """``"_lambda_od-5-0-1-10"`` for distillation weights other than the backbone's
+    (``lambda_fd`` / ``lambda_od`` in ``distill_options``), ``""`` for none: names the
+    folders and results of students distilled with them."""
+    given = ((k, (distill_options or {}).get(k)) for k in ("lambda_fd", "lambda_od"))
+    return re.sub(r"\W+", "-", "".join(f"_{k}-{v}" for k, v in given if v is not None))
 
 
 #: Config fields that change what a run trains (others: paths, threads, logging).
@@ -122,12 +137,7 @@ def compare(
         ``seconds`` is 0 for a run found finished.
     """
     root = Path(root)
-    # students distilled with other weights than the backbone's get folders of their own
-    weights = "".join(
-        f"_{key}-{value}"
-        for key in ("lambda_fd", "lambda_od")
-        if (value := (distill_options or {}).get(key)) is not None
-    )
+    weights = weights_tag(distill_options)
 
     def folder(name: str, suffix: str = "") -> Path:
         return root / re.sub(r"\W+", "-", (name + suffix).lower())
