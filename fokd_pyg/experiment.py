@@ -157,6 +157,7 @@ def compare(
             teacher=runs["teacher"]["ckpt"], **{**(distill_options or {}), **flags}
         )
         pending[name] = (replace(base, out=str(folder(name, weights))), options)
+    ckpts = {name: str(Path(cfg.out) / "last.pt") for name, (cfg, _) in pending.items()}
     if jobs > 1:
         threads = max(1, (base.threads or torch.get_num_threads()) // jobs)
         context = multiprocessing.get_context("spawn")
@@ -166,12 +167,11 @@ def compare(
                 for name, (cfg, opt) in pending.items()
             }
             for name, future in futures.items():
-                ckpt = str(Path(pending[name][0].out) / "last.pt")
-                runs[name] = {"seconds": future.result(), "ckpt": ckpt}
+                runs[name] = {"seconds": future.result(), "ckpt": ckpts[name]}
                 log(f"{name}: trained in {runs[name]['seconds']:.0f} s")
     else:
         for name, (cfg, opt) in pending.items():
-            runs[name] = {"seconds": _run_one(cfg, opt), "ckpt": str(Path(cfg.out) / "last.pt")}
+            runs[name] = {"seconds": _run_one(cfg, opt), "ckpt": ckpts[name]}
             log(f"{name}: trained in {runs[name]['seconds']:.0f} s")
     val_config = TrainConfig(**{**asdict(base), "limit": None})
     val = load_dataset(val_data, val_config, val_limit, progress=base.progress)
