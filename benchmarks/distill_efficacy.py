@@ -7,9 +7,10 @@ metric, ``gap closed = (mapless - FOKD) / (mapless - teacher)`` on the seed mean
 ``--ablations`` adds FOKD variants (feature KD only, output KD only, without variational
 reweighting, without decay). Results: ``benchmarks/results/distill_efficacy_<tag>.json``.
 Run folders are reused: finished runs are not trained again, interrupted ones resume.
-With ``--lambda-fd`` / ``--lambda-od`` the students get folders and a results file of
-their own (``..._lambda_od-5-0-1-10.json``) beside those of the backbone's weights, and the
-teacher and mapless runs of the same tag are reused.
+With ``--lambda-fd`` / ``--lambda-od`` (or ``--no-mode-kd``: output KD without the mode
+cross-entropy) the students get folders and a results file of their own
+(``..._lambda_od-5-0-1-10.json``, ``..._no-mode-kd.json``) beside those of the backbone's
+settings, and the teacher and mapless runs of the same tag are reused.
 
     python benchmarks/distill_efficacy.py --backbone hivt-64 --lr 5e-3 --jobs 2 \
         --data av1-mini:train --val-data av1-mini:val --epochs 12 --threads 2
@@ -53,6 +54,9 @@ def main() -> None:
     parser.add_argument("--lambda-fd", default=None, help="default: the backbone's preset")
     parser.add_argument("--lambda-od", default=None)
     parser.add_argument(
+        "--no-mode-kd", action="store_true", help="output KD without the mode cross-entropy"
+    )
+    parser.add_argument(
         "--model-kwargs", default="{}", help="backbone arguments as JSON, e.g. '{\"dropout\": 0}'"
     )
     parser.add_argument("--ablations", action="store_true")
@@ -75,6 +79,8 @@ def main() -> None:
     for key in ("lambda_fd", "lambda_od"):
         if getattr(args, key) is not None:
             options[key] = getattr(args, key)
+    if args.no_mode_kd:
+        options["mode_kd"] = False
     start = time.perf_counter()
     seeds = [int(s) for s in args.seeds.split(",") if s]
     per_seed = {}

@@ -100,6 +100,8 @@ def _distill(args: argparse.Namespace) -> int:
         variational=not args.no_variational,
         cache_teacher=args.cache_teacher,
         num_samples=args.num_samples,
+        tau=args.tau,
+        mode_kd=not args.no_mode_kd,
     )
     distill(config, options, resume=args.resume)
     return 0
@@ -189,6 +191,10 @@ def _add_train(sub: argparse._SubParsersAction) -> None:
     dst.add_argument("--no-feature-kd", action="store_true")
     dst.add_argument("--no-output-kd", action="store_true")
     dst.add_argument("--no-variational", action="store_true", help="plain L2 feature KD")
+    dst.add_argument(
+        "--no-mode-kd", action="store_true", help="output KD without the mode cross-entropy"
+    )
+    dst.add_argument("--tau", type=float, default=0.5, help="mode cross-entropy temperature")
     dst.add_argument(
         "--taps",
         default=None,

@@ -8,7 +8,7 @@ import re
 import time
 from collections.abc import Callable
 from concurrent.futures import ProcessPoolExecutor
-from dataclasses import asdict, replace
+from dataclasses import MISSING, asdict, fields, replace
 from pathlib import Path
 from typing import Any
 
@@ -55,13 +55,26 @@ def gap_closed(
     return out
 
 
-def weights_tag(distill_options: dict[str, Any] | None) -> str:
-    """``"_lambda_od-5-0-1-10"`` for distillation weights other than the backbone's
-    (``lambda_fd`` / ``lambda_od`` in ``distill_options``), ``""`` for none: names the
-    folders and results of students distilled with them."""
-    given = ((k, (distill_options or {}).get(k)) for k in ("lambda_fd", "lambda_od"))
-    return re.sub(r"\W+", "-", "".join(f"_{k}-{v}" for k, v in given if v is not None))
+#: DistillOptions fields that change what the student learns, and their defaults.
+_TAGGED_OPTIONS = {"lambda_fd": None, "lambda_od": None, "mode_kd": True, "tau": 0.5}
 
+
+def weights_tag(distill_options: dict[str, Any] | None) -> str:
+    """``"_lambda_od-5-0-1-10"`` for distillation settings other than the backbone's
+    (``lambda_fd`` / ``lambda_od`` given, ``mode_kd`` False -> ``"_no-mode-kd"``, ``tau``
+    not 0.5), ``""`` for none: names the folders and results of students distilled with
+    them."""
+    options = distill_options or {}
+    parts = []
+    for key, default in _TAGGED_OPTIONS.items():
+        value = options.get(key, default)
+        if value == default:
+            continue
+        parts.append("_no-mode-kd" if key == "mode_kd" else f"_{key}-{value}")
+    return re.sub(r"[^\w-]+", "-", "".join(parts))
+
+
+_DISTILL_DEFAULTS = {f.name: f.default for f in fields(DistillOptions) if f.default is not MISSING}
 
 #: Config fields that change what a run trains (others: paths, threads, logging).
 RUN_DEFINING_FIELDS = (
@@ -82,7 +95,10 @@ def reusable_run(out: Path, config: TrainConfig) -> str | None:
     if not path.exists():
         return None
     ckpt = load_checkpoint(path)
-    saved = ckpt.get("config", {})
+    saved = dict(ckpt.get("config", {}))
+    if saved.get("distill"):
+        # a run saved before a DistillOptions field existed ran with its default
+        saved["distill"] = {**_DISTILL_DEFAULTS, **saved["distill"]}
     wanted = asdict(config)
     if any(saved.get(key) != wanted[key] for key in RUN_DEFINING_FIELDS):
         return None

@@ -8,7 +8,7 @@ from pathlib import Path
 import pytest
 
 from fokd_pyg.checkpoint import load_checkpoint, save_checkpoint
-from fokd_pyg.experiment import compare, gap_closed, reusable_run
+from fokd_pyg.experiment import compare, gap_closed, reusable_run, weights_tag
 from fokd_pyg.train import TrainConfig, train
 
 VAL = "synthetic:scenes=6,seed=1000"
@@ -35,6 +35,13 @@ def test_gap_closed_per_metric_and_none_without_gap() -> None:
     assert closed["minFDE_6"] == pytest.approx(0.75)
     assert closed["MR_6"] is None  # no gap
     assert closed["minADE_6"] is None  # the teacher is worse: nothing to close
+
+
+def test_weights_tag_names_only_settings_other_than_the_defaults() -> None:
+    assert weights_tag(None) == weights_tag({"cache_teacher": True, "mode_kd": True}) == ""
+    assert weights_tag({"lambda_od": "5,0.1@10"}) == "_lambda_od-5-0-1-10"
+    assert weights_tag({"lambda_fd": "10", "mode_kd": False}) == "_lambda_fd-10_no-mode-kd"
+    assert weights_tag({"tau": 1.0}) == "_tau-1-0"
 
 
 def _interrupt_after_first_epoch(ckpt: Path) -> None:
@@ -100,3 +107,8 @@ def test_compare_with_other_weights_keeps_both_students(tmp_path: Path) -> None:
     again = compare(base, VAL, tmp_path / "runs", log=lambda _: None)
     assert again["FOKD"]["seconds"] == 0
     assert again["FOKD"]["metrics"] == default["FOKD"]["metrics"]
+    # a student saved before the mode_kd option existed ran with its default: reused
+    ckpt = load_checkpoint(default["FOKD"]["ckpt"])
+    del ckpt["config"]["distill"]["mode_kd"]
+    save_checkpoint(default["FOKD"]["ckpt"], ckpt)
+    assert compare(base, VAL, tmp_path / "runs", log=lambda _: None)["FOKD"]["seconds"] == 0

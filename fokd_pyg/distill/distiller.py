@@ -92,6 +92,7 @@ class Distiller(nn.Module):
         lambda_od: Weight schedule of ``L_OKD``.
         num_samples: Teacher samples per mode and step for output KD.
         tau: Temperature of the mode cross-entropy.
+        mode_kd: Include the mode cross-entropy in output KD (False: regression only).
         decoder_mode_dim: Mode axis of a per-mode ``decoder_hidden`` (1 or 0).
         hidden_tap: Name of the student tap feeding the adjusted-scale head.
         teacher_distribution: Law of the teacher's modes when ``teacher`` is None.
@@ -118,6 +119,7 @@ class Distiller(nn.Module):
         lambda_od: Schedule | str | float = "hivt-od",
         num_samples: int = 1,
         tau: float = 0.5,
+        mode_kd: bool = True,
         decoder_mode_dim: int = 1,
         hidden_tap: str = "decoder_hidden",
         teacher_distribution: str | None = None,
@@ -179,6 +181,7 @@ class Distiller(nn.Module):
                 tau,
                 decoder_mode_dim,
                 init_scale,
+                mode_kd,
             )
         self._targets = targets
 

@@ -19,7 +19,8 @@ coordinates and the valid future steps of all agents (``valid [N, T]``).
 
 Classification term. ``CE(softmax(pi_t / tau), log_softmax(pi_s / tau))`` with
 ``tau = 0.5``, averaged over the agents with at least one valid future step (the same
-agents the prediction loss trains). No ``tau^2`` factor.
+agents the prediction loss trains). No ``tau^2`` factor. ``mode_kd=False`` drops it
+(an ablation: the regression term alone).
 """
 
 from __future__ import annotations
@@ -229,6 +230,8 @@ class OutputDistillation(nn.Module):
         mode_dim: Where the mode axis of a per-mode hidden tap is (1: ``[N, K, D]``,
             0: ``[K, N, D]``).
         init_scale: Initial adjusted scale.
+        mode_kd: Add the mode-logit cross-entropy (False: ``cls`` is zero, the loss is
+            the regression term alone).
     """
 
     def __init__(
@@ -242,6 +245,7 @@ class OutputDistillation(nn.Module):
         tau: float = 0.5,
         mode_dim: int = 1,
         init_scale: float = 1.0,
+        mode_kd: bool = True,
     ) -> None:
         super().__init__()
         if num_samples < 1:
@@ -251,6 +255,7 @@ class OutputDistillation(nn.Module):
         self.teacher_distribution = _check_distribution(teacher_distribution)
         self.student_distribution = _check_distribution(student_distribution)
         self.num_samples, self.tau, self.mode_dim = num_samples, tau, mode_dim
+        self.mode_kd = mode_kd
         self.scale_head = AdjustedScaleHead(hidden_dim, future_steps, num_modes, init_scale)
 
     def forward(
@@ -294,5 +299,8 @@ class OutputDistillation(nn.Module):
             generator,
         )
         reg = regression_kd(student_out["loc"], scale, samples, valid, self.student_distribution)
-        cls = mode_kd(student_out["pi"], teacher_out["pi"], self.tau, valid.any(dim=-1))
+        if self.mode_kd:
+            cls = mode_kd(student_out["pi"], teacher_out["pi"], self.tau, valid.any(dim=-1))
+        else:
+            cls = reg.new_zeros(())
         return {"reg": reg, "cls": cls, "loss": reg + cls}

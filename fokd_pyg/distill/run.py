@@ -54,6 +54,7 @@ class DistillOptions:
         cache_teacher: Precompute the teacher once (on disk under the cache folder).
         num_samples: Teacher samples per mode and step for output KD.
         tau: Mode cross-entropy temperature.
+        mode_kd: False drops the mode cross-entropy from output KD (ablation).
     """
 
     teacher: str
@@ -67,6 +68,7 @@ class DistillOptions:
     cache_teacher: bool = False
     num_samples: int = 1
     tau: float = 0.5
+    mode_kd: bool = True
 
 
 class DistillObjective(nn.Module):
@@ -177,6 +179,7 @@ def distill(config: TrainConfig, options: DistillOptions, resume: bool = False) 
             lambda_od=od,
             num_samples=options.num_samples,
             tau=options.tau,
+            mode_kd=options.mode_kd,
         )
         cache = None
         if options.cache_teacher:

@@ -296,6 +296,16 @@ def test_gaussian_backbones_with_per_agent_hidden_plug_in() -> None:
     assert math.isfinite(v["okd/reg"])
 
 
+def test_output_kd_without_mode_kd_drops_only_the_cross_entropy() -> None:
+    teacher, student = _pair()
+    batch = _batch()
+    with_ce = _scalars(Distiller.from_example(teacher, student, batch, lambda_od=1.0)(batch))
+    d = Distiller.from_example(teacher, student, batch, lambda_od=1.0, mode_kd=False)
+    without = _scalars(d(batch))
+    assert with_ce["okd/cls"] > 0 and without["okd/cls"] == 0.0
+    assert without["okd"] == pytest.approx(without["okd/reg"])
+
+
 def test_default_schedules_are_the_hivt_presets() -> None:
     teacher, student = _pair()
     d = Distiller.from_example(teacher, student, _batch())

@@ -118,6 +118,18 @@ def test_output_distillation_by_hand() -> None:
     assert losses["loss"].item() == pytest.approx(1.0 + math.log(3))
 
 
+def test_output_distillation_without_mode_kd_is_the_regression_term() -> None:
+    kd = OutputDistillation(hidden_dim=3, future_steps=2, mode_kd=False)
+    teacher = _outputs(2, 3, 2, 1.0, 0.0, torch.tensor([[5.0, 0.0, 0.0], [0.0, 5.0, 0.0]]))
+    pi = torch.zeros(2, 3, requires_grad=True)
+    student = {"loc": torch.zeros(2, 3, 2, 2), "pi": pi}
+    losses = kd(student, teacher, torch.randn(2, 3, 3), torch.ones(2, 2, dtype=torch.bool))
+    assert losses["cls"].item() == 0.0
+    assert losses["loss"].item() == pytest.approx(losses["reg"].item()) == pytest.approx(1.0)
+    losses["loss"].backward()  # the logits get no gradient from output KD
+    assert pi.grad is None or torch.count_nonzero(pi.grad) == 0
+
+
 def test_mode_i_is_matched_with_mode_i() -> None:
     # Teacher modes at 0 and 10 (scale 0); the student has them in swapped order.
     t_loc = torch.zeros(1, 2, 1, 2)
