@@ -2,7 +2,9 @@
 
 For every registered backbone (map-based and mapless): parameter count; eval forward
 latency at batch 1 and batch 32 (medians); training scenes/s at batch 32 (forward +
-backward + AdamW). Inputs are Argoverse 1 mini train graphs (../shared/data), or the
+backward + AdamW; each step on the next of ``--train-batches`` distinct batches, as a
+training loop sees them: repeating one batch flatters the step by reusing its allocations
+and caches). Inputs are Argoverse 1 mini train graphs (../shared/data), or the
 synthetic town with --data synthetic. In the same run it measures the machine reference,
 fp32 matmul GFLOP/s (1024 x 1024), and reports throughput per 100 GFLOP/s of matmul, so
 that numbers compare across machines and across a busy or quiet machine. The official
@@ -16,7 +18,8 @@ way and the ratios printed.
 With ``--official PATH`` (a checkout of github.com/ZikangZhou/HiVT) the official HiVT is
 timed in the same run on the same graphs (:mod:`official_hivt`), its weights are loaded
 into the library's HiVT to check that both give the same outputs, and the ratios against
-it are reported next to the ANCHORS.md ones.
+it are reported next to the ANCHORS.md ones. The two are timed interleaved, one call of
+each in turn, so that the shared machine's changing load hits both alike.
 
 Writes benchmarks/results/models.json.
 """
@@ -30,9 +33,12 @@ import statistics
 import sys
 import time
 from collections.abc import Callable
+from dataclasses import dataclass
+from itertools import cycle
 from pathlib import Path
 
 import torch
+from torch import Tensor, nn
 from torch_geometric.loader import DataLoader
 
 from fokd_pyg.losses import agent_frame_targets, prediction_loss
@@ -63,47 +69,90 @@ def matmul_gflops(repeats: int = 20) -> float:
     return 2 * 1024**3 / statistics.median(times) / 1e9
 
 
-def median_time(fn: Callable[[], object], repeats: int, warmup: int = 2) -> float:
-    for _ in range(warmup):
-        fn()
-    times = []
-    for _ in range(repeats):
-        t = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - t)
-    return statistics.median(times)
+@dataclass
+class Workload:
+    """What is timed of one model: an eval forward at batch 1 (``b1(i)`` on the ``i``-th
+    distinct scene) and batch 32, and one training step on the next distinct batch."""
+
+    module: nn.Module
+    b1: Callable[[int], object]
+    b32: Callable[[], object]
+    step: Callable[[], object]
+
+
+def interleaved_medians(
+    fns: list[Callable[[int], object]], repeats: int, warmup: int = 2
+) -> list[float]:
+    """Median seconds of each of ``fns``, called in turn (``fn(i)``, round ``i``): a
+    change in the load of a shared machine hits every function alike."""
+    for i in range(warmup):
+        for fn in fns:
+            fn(i)
+    times: list[list[float]] = [[] for _ in fns]
+    for i in range(repeats):
+        for fn, out in zip(fns, times, strict=True):
+            t = time.perf_counter()
+            fn(warmup + i)
+            out.append(time.perf_counter() - t)
+    return [statistics.median(t) for t in times]
+
+
+def time_workloads(loads: list[Workload], args: argparse.Namespace) -> list[dict]:
+    """Eval latencies and training throughput of ``loads``, interleaved call by call."""
+    for load in loads:
+        load.module.eval()
+    with torch.no_grad():
+        b1 = interleaved_medians([w.b1 for w in loads], args.repeats * 3)
+        b32 = interleaved_medians([lambda _, w=w: w.b32() for w in loads], args.repeats)
+    for load in loads:
+        load.module.train()
+    steps = interleaved_medians([lambda _, w=w: w.step() for w in loads], args.train_steps, 1)
+    return [
+        {
+            "eval_b1_ms": a * 1e3,
+            "eval_b32_s": b,
+            "train_step_b32_s": c,
+            "train_scenes_per_s": 32 / c,
+        }
+        for a, b, c in zip(b1, b32, steps, strict=True)
+    ]
+
+
+def train_step(
+    module: nn.Module, loss: Callable[[object], Tensor], batches: list
+) -> Callable[[], None]:
+    """One AdamW step of ``module`` on the next of ``batches`` (in a cycle) per call."""
+    optimizer, _ = build_optimizer(module)
+    stream = cycle(batches)
+
+    def step() -> None:
+        value = loss(next(stream))
+        optimizer.zero_grad(set_to_none=True)
+        value.backward()
+        optimizer.step()
+
+    return step
+
+
+def our_workload(model: nn.Module, graphs: list, args: argparse.Namespace) -> Workload:
+    singles = [next(iter(DataLoader([g], batch_size=1))) for g in graphs[: args.single]]
+    batch32 = next(iter(DataLoader(graphs[:32], batch_size=32)))
+    objective = PredictionObjective(model)
+    batches = list(DataLoader(graphs, batch_size=32))[: args.train_batches]
+    return Workload(
+        objective,
+        lambda i: model(singles[i % len(singles)]),
+        lambda: model(batch32),
+        train_step(objective, lambda b: objective(b)["loss"], batches),
+    )
 
 
 def bench_one(name: str, input: str, graphs: list, args: argparse.Namespace) -> dict:
     torch.manual_seed(0)
     model = build_backbone(name, input)
     params = sum(p.numel() for p in model.parameters())
-    model.eval()
-    singles = [next(iter(DataLoader([g], batch_size=1))) for g in graphs[: args.single]]
-    batch32 = next(iter(DataLoader(graphs[:32], batch_size=32)))
-    with torch.no_grad():
-        it = iter(range(10**9))
-        b1 = median_time(lambda: model(singles[next(it) % len(singles)]), args.repeats * 3)
-        b32 = median_time(lambda: model(batch32), args.repeats)
-    objective = PredictionObjective(model).train()
-    optimizer, _ = build_optimizer(objective)
-
-    def step() -> None:
-        loss = objective(batch32)["loss"]
-        optimizer.zero_grad(set_to_none=True)
-        loss.backward()
-        optimizer.step()
-
-    train_s = median_time(step, args.train_steps, warmup=1)
-    return {
-        "backbone": name,
-        "input": input,
-        "parameters": params,
-        "eval_b1_ms": b1 * 1e3,
-        "eval_b32_s": b32,
-        "train_step_b32_s": train_s,
-        "train_scenes_per_s": 32 / train_s,
-    }
+    (timing,) = time_workloads([our_workload(model, graphs, args)], args)
+    return {"backbone": name, "input": input, "parameters": params, **timing}
 
 
 def ratios(row: dict, ref: dict, scale: float = 1.0) -> dict:
@@ -117,8 +166,9 @@ def ratios(row: dict, ref: dict, scale: float = 1.0) -> dict:
 
 
 def bench_official(name: str, graphs: list, args: argparse.Namespace) -> dict:
-    """The official HiVT of the size of backbone ``name``, timed like :func:`bench_one`,
-    and the largest output difference of the library's HiVT given its weights."""
+    """The official HiVT of the size of backbone ``name`` and the library's map-based HiVT
+    with its weights, timed call by call in turn on the same scenes and batches, and the
+    largest difference of their outputs."""
     from official_hivt import OfficialHiVT, official_batch, official_modules
 
     from fokd_pyg.nn.hivt import load_official_state_dict
@@ -126,14 +176,10 @@ def bench_official(name: str, graphs: list, args: argparse.Namespace) -> dict:
     models, utils = official_modules(args.official)
     torch.manual_seed(0)
     official = OfficialHiVT(models, int(name.split("-")[1])).eval()
-    singles = [official_batch(utils, [g]) for g in graphs[: args.single]]
-    batch32 = official_batch(utils, graphs[:32])
     mine = build_backbone(name, "map").eval()
     load_official_state_dict(mine, official.state_dict())
+    batch32 = official_batch(utils, graphs[:32])
     with torch.no_grad():
-        it = iter(range(10**9))
-        b1 = median_time(lambda: official(singles[next(it) % len(singles)]), args.repeats * 3)
-        b32 = median_time(lambda: official(batch32), args.repeats)
         y_hat, pi = official(batch32)
         again, _ = official(batch32)  # the official forward must not have changed its input
         ours = mine(next(iter(DataLoader(graphs[:32], batch_size=32))))
@@ -142,25 +188,31 @@ def bench_official(name: str, graphs: list, args: argparse.Namespace) -> dict:
     diff = max(diff, float((pi - ours["pi"]).abs().max()))
     if not torch.equal(again, y_hat):
         raise RuntimeError("the official forward changed its input; timing it would be wrong")
-    target_batch = next(iter(DataLoader(graphs[:32], batch_size=32)))
-    y, valid = agent_frame_targets(target_batch)
-    official.train()
-    optimizer, _ = build_optimizer(official)
+    singles = [official_batch(utils, [g]) for g in graphs[: args.single]]
+    chunks = [graphs[i : i + 32] for i in range(0, len(graphs) - 31, 32)][: args.train_batches]
+    # the official batch and our targets of the same graphs
+    batches = [
+        (official_batch(utils, chunk), agent_frame_targets(next(iter(DataLoader(chunk, 32)))))
+        for chunk in chunks
+    ]
 
-    def step() -> None:
-        y_hat, pi = official(batch32)
+    def official_loss(item: tuple) -> Tensor:
+        batch, (y, valid) = item
+        y_hat, pi = official(batch)
         pred = {"loc": y_hat[..., :2].transpose(0, 1), "scale": y_hat[..., 2:].transpose(0, 1)}
-        loss = prediction_loss({**pred, "pi": pi}, y, valid, "laplace")["loss"]
-        optimizer.zero_grad(set_to_none=True)
-        loss.backward()
-        optimizer.step()
+        return prediction_loss({**pred, "pi": pi}, y, valid, "laplace")["loss"]
 
-    train_s = median_time(step, args.train_steps, warmup=1)
+    load = Workload(
+        official,
+        lambda i: official(singles[i % len(singles)]),
+        lambda: official(batch32),
+        train_step(official, official_loss, batches),
+    )
+    theirs, mine_timing = time_workloads([load, our_workload(mine, graphs, args)], args)
     return {
-        "eval_b1_ms": b1 * 1e3,
-        "eval_b32_s": b32,
-        "train_step_b32_s": train_s,
-        "train_scenes_per_s": 32 / train_s,
+        **theirs,
+        "ours": mine_timing,
+        **ratios(mine_timing, theirs),
         "max_abs_output_difference": diff,
     }
 
@@ -171,8 +223,11 @@ def main() -> None:
     parser.add_argument("--data", default="av1-mini:train", help="graphs to benchmark on")
     parser.add_argument("--threads", type=int, default=2)
     parser.add_argument("--repeats", type=int, default=10)
-    parser.add_argument("--train-steps", type=int, default=5)
+    parser.add_argument("--train-steps", type=int, default=8)
     parser.add_argument("--single", type=int, default=30, help="distinct batch-1 scenes")
+    parser.add_argument(
+        "--train-batches", type=int, default=4, help="distinct batch-32 training batches"
+    )
     parser.add_argument("--quick", action="store_true", help="few repeats (smoke run)")
     parser.add_argument("--out", type=Path, default=RESULTS)
     parser.add_argument(
@@ -184,7 +239,9 @@ def main() -> None:
         args.repeats, args.train_steps, args.single = 3, 2, 5
     torch.set_num_threads(args.threads)
     config = TrainConfig(data=args.data, cache_dir=".cache/fokd")
-    dataset = load_dataset(args.data, config, limit=64, progress=False)
+    dataset = load_dataset(
+        args.data, config, limit=max(64, 32 * args.train_batches), progress=False
+    )
     graphs = [dataset[i] for i in range(len(dataset))]
     agents = sum(g["agent"].num_nodes for g in graphs) / len(graphs)
     lanes = sum(g["lane"].num_nodes for g in graphs) / len(graphs)
@@ -194,15 +251,16 @@ def main() -> None:
         for input in ("map", "mapless"):
             row = bench_one(name, input, graphs, args)
             if args.official is not None and name.startswith("hivt-") and input == "map":
-                ref = bench_official(name, graphs, args)
-                row["official_same_run"] = {**ref, **ratios(row, ref)}
-                v = row["official_same_run"]
+                row["official_same_run"] = v = bench_official(name, graphs, args)
                 print(
-                    f"{name} vs official, same run: official b1 {ref['eval_b1_ms']:.2f} ms, "
-                    f"b32 {ref['eval_b32_s']:.3f} s, train {ref['train_scenes_per_s']:.1f} "
-                    f"scenes/s -> training {v['train_speedup']:.2f}x faster, batch-1 latency "
+                    f"{name} vs official, same run, interleaved: official b1 "
+                    f"{v['eval_b1_ms']:.2f} ms, b32 {v['eval_b32_s']:.3f} s, train "
+                    f"{v['train_scenes_per_s']:.1f} scenes/s; ours "
+                    f"{v['ours']['eval_b1_ms']:.2f} ms, {v['ours']['eval_b32_s']:.3f} s, "
+                    f"{v['ours']['train_scenes_per_s']:.1f} scenes/s -> training "
+                    f"{v['train_speedup']:.2f}x faster, batch-1 latency "
                     f"{v['eval_b1_ratio']:.2f}x, batch-32 {v['eval_b32_ratio']:.2f}x; same "
-                    f"weights, outputs differ by at most {ref['max_abs_output_difference']:.1e}",
+                    f"weights, outputs differ by at most {v['max_abs_output_difference']:.1e}",
                     flush=True,
                 )
             rows.append(row)
@@ -238,7 +296,13 @@ def main() -> None:
             "torch": torch.__version__,
             "cpu": platform.processor() or platform.machine(),
         },
-        "data": {"source": args.data, "graphs": len(graphs), "agents": agents, "lanes": lanes},
+        "data": {
+            "source": args.data,
+            "graphs": len(graphs),
+            "agents": agents,
+            "lanes": lanes,
+            "train_batches": args.train_batches,
+        },
         "official_reference_gflops": OFFICIAL_GFLOPS,
         "rows": rows,
     }
