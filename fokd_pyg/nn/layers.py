@@ -50,9 +50,12 @@ __all__ = [
     "Dropout",
     "GatedAttention",
     "KeyValueFn",
+    "dropout_multiplier",
     "fused_linear",
     "fused_params",
     "init_weights",
+    "keep_mask",
+    "keep_scale",
 ]
 
 
@@ -91,12 +94,49 @@ def fused_linear(x: Tensor, *layers: nn.Linear) -> Tensor:
     return F.linear(x, *fused_params(*layers))
 
 
-class Dropout(nn.Dropout):
-    """:class:`torch.nn.Dropout` drawing its keep-mask from ``rand_like(x) >= p``.
+#: Resolution of :func:`keep_mask`'s drop probability: 16-bit random numbers.
+MASK_LEVELS = 1 << 16
 
-    The same distribution as ``nn.Dropout`` (each element zeroed with probability ``p``,
-    survivors scaled by ``1 / (1 - p)``), about a third faster on the CPU than
-    ``bernoulli_``. Identity in eval mode or with ``p = 0``.
+
+def keep_mask(shape: tuple[int, ...] | torch.Size, p: float, like: Tensor) -> Tensor:
+    """Bool mask of ``shape``, each element independently False (dropped) with
+    probability ``round(p * 2^16) / 2^16`` (0.1 -> 0.100006), on ``like``'s device.
+
+    On the CPU it draws 64-bit integers and uses three 16-bit fields of each (the fourth
+    has a fixed top bit), a third of the generator calls of one ``rand`` per element and
+    about 2.5x faster; elsewhere ``rand`` per element against the same quantised level.
+    """
+    numel = math.prod(shape)
+    drop_levels = round(p * MASK_LEVELS)
+    if drop_levels <= 0 or drop_levels >= MASK_LEVELS:  # keep all / drop all
+        return torch.full(tuple(shape), drop_levels <= 0, dtype=torch.bool, device=like.device)
+    if like.device.type != "cpu":
+        rand = torch.rand(shape, device=like.device)
+        return rand >= drop_levels / MASK_LEVELS
+    draws = torch.empty((numel + 2) // 3, dtype=torch.int64).random_()
+    fields = draws.view(torch.int16).view(-1, 4)[:, :3]  # uniform over [-2^15, 2^15)
+    keep = fields >= drop_levels - MASK_LEVELS // 2
+    return keep.view(-1)[:numel].view(shape)
+
+
+def keep_scale(p: float) -> float:
+    """``1 / P(keep)`` of :func:`keep_mask`: survivors scaled so the mean is unchanged."""
+    return MASK_LEVELS / (MASK_LEVELS - round(p * MASK_LEVELS))
+
+
+def dropout_multiplier(x: Tensor, p: float) -> Tensor:
+    """``keep_mask * keep_scale`` as a tensor of ``x``'s shape and dtype: ``x * it`` is
+    dropout in one multiplication (and one in the backward)."""
+    return keep_mask(x.shape, p, x).to(x.dtype).mul_(keep_scale(p))
+
+
+class Dropout(nn.Dropout):
+    """:class:`torch.nn.Dropout` drawing its keep-mask with :func:`keep_mask`.
+
+    Each element is zeroed with probability ``p`` rounded to a multiple of ``2^-16``,
+    survivors scaled by the inverse keep probability (:func:`keep_scale`), so the
+    expectation is unchanged, as ``nn.Dropout``; the mask costs about a third of
+    ``bernoulli_`` on the CPU. Identity in eval mode or with ``p = 0``.
     """
 
     def forward(self, x: Tensor) -> Tensor:
@@ -104,8 +144,7 @@ class Dropout(nn.Dropout):
             return x
         if self.p == 1.0:
             return x * 0.0
-        keep = torch.rand_like(x) >= self.p
-        return x * keep * (1.0 / (1.0 - self.p))
+        return x * dropout_multiplier(x, self.p)
 
 
 #: ``fn(part) -> (key, value)``: keys and values ``[e, H, D/H]`` of the edges ``part``

@@ -7,6 +7,7 @@ import math
 import numpy as np
 import pytest
 import torch
+import torch.nn.functional as F
 from torch import Tensor
 from torch_geometric.data import Batch
 
@@ -15,6 +16,7 @@ from fokd_pyg.nn.frames import to_agent_frame
 from fokd_pyg.nn.hivt import HiVT, load_official_state_dict
 from fokd_pyg.nn.hivt.edges import agent_step_edges, current_pairs, scene_pairs
 from fokd_pyg.nn.hivt.official import local_to_official_key, official_to_local_key
+from fokd_pyg.nn.hivt.temporal_encoder import dropout_attention
 from fokd_pyg.nn.taps import TapRecorder
 from fokd_pyg.scene import Scene
 
@@ -459,3 +461,23 @@ def test_overfits_a_tiny_batch() -> None:
         ades.append(ade.item())
     assert ades[-1] < ades[0] / 20  # metres: from ~14 to well under 1
     assert losses[-1] < losses[0] - 8.0  # the NLL can turn negative: compare differences
+
+
+def test_dropout_attention_is_attention_and_unbiased() -> None:
+    torch.manual_seed(0)
+    q, k, v = (torch.randn(3, 2, 6, 4, dtype=torch.float64) for _ in range(3))
+    expected = F.scaled_dot_product_attention(q, k, v, is_causal=True)
+    torch.testing.assert_close(dropout_attention(q, k, v, 0.0, causal=True), expected)
+    last = F.scaled_dot_product_attention(q[:, :, -1:], k, v)
+    torch.testing.assert_close(dropout_attention(q[:, :, -1:], k, v, 0.0, causal=False), last)
+    # with dropout on the weights: the mean over draws is the attention itself
+    mean = torch.stack([dropout_attention(q, k, v, 0.5, causal=True) for _ in range(4000)]).mean(0)
+    torch.testing.assert_close(mean, expected, atol=0.08, rtol=0.0)
+    # causal: a query never sees a later key, dropout or not
+    v_later = v.clone()
+    v_later[:, :, 3:] += 100.0
+    torch.manual_seed(1)
+    a = dropout_attention(q, k, v, 0.3, causal=True)
+    torch.manual_seed(1)
+    b = dropout_attention(q, k, v_later, 0.3, causal=True)
+    torch.testing.assert_close(a[:, :, :3], b[:, :, :3])

@@ -4,10 +4,11 @@ from __future__ import annotations
 
 import math
 
+import pytest
 import torch
 from torch import Tensor
 
-from fokd_pyg.nn.layers import Dropout, GatedAttention, fused_linear
+from fokd_pyg.nn.layers import Dropout, GatedAttention, fused_linear, keep_mask, keep_scale
 
 
 class _Layer(GatedAttention):
@@ -131,3 +132,27 @@ def test_dropout_rate_scale_and_eval_identity() -> None:
     assert abs(y.mean().item() - 1.0) < 0.01
     drop.eval()
     assert drop(x) is x
+
+
+def test_keep_mask_rate_in_every_field_and_independent_neighbours() -> None:
+    torch.manual_seed(0)
+    n, p = 600_001, 0.1  # not a multiple of the three 16-bit fields per draw
+    keep = keep_mask((n,), p, torch.empty(0))
+    assert keep.shape == (n,) and keep.dtype == torch.bool
+    level = round(p * 65536) / 65536
+    sigma = math.sqrt(level * (1 - level) / (n / 3))
+    for field in range(3):  # a field with a fixed bit would drop at another rate
+        rate = 1.0 - keep[field::3].float().mean().item()
+        assert abs(rate - level) < 5 * sigma
+    both = (~keep[:-1] & ~keep[1:]).float().mean().item()  # adjacent drops: p^2
+    assert abs(both - level**2) < 0.002
+    assert keep_scale(p) == pytest.approx(1 / (1 - level))
+    assert keep_scale(0.25) == 4 / 3  # 0.25 is a multiple of 2^-16: exact
+
+
+def test_keep_mask_shapes_and_extremes() -> None:
+    like = torch.empty(0)
+    assert keep_mask((3, 5, 7), 0.5, like).shape == (3, 5, 7)
+    assert keep_mask((4, 4), 0.0, like).all()
+    assert not keep_mask((4, 4), 1.0, like).any()
+    assert keep_mask((0, 3), 0.1, like).shape == (0, 3)

@@ -59,9 +59,12 @@ class HiVT(nn.Module):
     :class:`~fokd_pyg.nn.layers.GatedAttention` message-passing layers (queries per node,
     keys / values / scores per edge chunk, PyG softmax, scatter aggregation); the last
     temporal layer evaluates only the CLS query; the categorical map embeddings are
-    summed per code combination and gathered once per edge; dropout draws its mask with
-    ``rand_like``. ``torch.compile`` of the per-edge pipeline was tried and dropped: about
-    10 % on forward + backward for ~30 s of compilation per process.
+    summed per code combination and gathered once per edge; dropout draws its mask from
+    16-bit fields of 64-bit random integers (:func:`~fokd_pyg.nn.layers.keep_mask`), and
+    the training-mode temporal attention applies it with batched matmuls.
+    ``torch.compile`` of the per-edge pipeline was tried and dropped: about 10 % on
+    forward + backward for ~30 s of compilation per process. So was a closed form of
+    ``LayerNorm(Linear(2, D)(u))`` as one ``[E, 4] x [4, D]`` matmul: no faster.
 
     Args:
         embed_dim: ``D`` (64 or 128 in the paper).

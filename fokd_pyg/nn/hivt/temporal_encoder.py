@@ -2,20 +2,43 @@
 
 Same parameters and mathematics as the official ``TemporalEncoder`` (pre-norm layers with
 ``nn.MultiheadAttention`` weights, a causal mask, learnable padding / CLS / positional
-tokens, a final LayerNorm on the CLS output), computed with
-:func:`torch.nn.functional.scaled_dot_product_attention` in ``[N, H, T+1, D/H]`` layout.
+tokens, a final LayerNorm on the CLS output), computed in ``[N, H, T+1, D/H]`` layout: with
+:func:`torch.nn.functional.scaled_dot_product_attention` in eval mode, and in training,
+where the attention weights get dropout, as ``softmax(q k^T / sqrt(d) + causal) -> dropout
+-> @ v`` with batched matmuls and :func:`~fokd_pyg.nn.layers.keep_mask` (on the CPU about
+twice as fast as the fused kernel's own ``bernoulli_`` dropout for heads of 8 features).
 The last layer evaluates only the CLS query, the only output that is read.
 """
 
 from __future__ import annotations
 
+import math
+
 import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
-from fokd_pyg.nn.layers import Dropout, init_weights
+from fokd_pyg.nn.layers import Dropout, dropout_multiplier, init_weights
 
-__all__ = ["TemporalEncoder", "TemporalEncoderLayer"]
+__all__ = ["TemporalEncoder", "TemporalEncoderLayer", "dropout_attention"]
+
+
+def dropout_attention(q: Tensor, k: Tensor, v: Tensor, p: float, causal: bool) -> Tensor:
+    """Scaled dot-product attention with dropout ``p`` on the weights: ``[N, H, Sq, dh]``.
+
+    ``q [N, H, Sq, dh]``, ``k`` / ``v [N, H, S, dh]``; ``causal`` masks key ``j > i``
+    (``Sq == S``). ``Sq = 1`` with ``causal=False`` is the last query over all keys.
+    """
+    n, h, sq, dh = q.shape
+    s = k.shape[2]
+    scores = torch.matmul(q, k.transpose(-1, -2)) * (1.0 / math.sqrt(dh))  # [N, H, Sq, S]
+    if causal:
+        future = torch.ones(sq, s, dtype=torch.bool, device=q.device).triu(1)
+        scores = scores.masked_fill(future, float("-inf"))
+    weights = scores.softmax(dim=-1)
+    if p > 0.0:
+        weights = weights * dropout_multiplier(weights, p)
+    return torch.matmul(weights, v)
 
 
 class TemporalEncoderLayer(nn.Module):
@@ -40,12 +63,13 @@ class TemporalEncoderLayer(nn.Module):
         qkv = F.linear(self.norm1(x), self.self_attn.in_proj_weight, self.self_attn.in_proj_bias)
         q, k, v = qkv.view(n, s, 3, h, dh).permute(2, 0, 3, 1, 4).unbind(0)  # [N, H, S, dh]
         p = self.self_attn.dropout if self.training else 0.0
+        residual = x[:, -1:] if cls_only else x
         if cls_only:
-            q, residual = q[:, :, -1:], x[:, -1:]
-            att = F.scaled_dot_product_attention(q, k, v, dropout_p=p)
+            q = q[:, :, -1:]
+        if p > 0.0:
+            att = dropout_attention(q, k, v, p, causal=not cls_only)
         else:
-            residual = x
-            att = F.scaled_dot_product_attention(q, k, v, dropout_p=p, is_causal=True)
+            att = F.scaled_dot_product_attention(q, k, v, is_causal=not cls_only)
         att = att.transpose(1, 2).reshape(n, -1, d)
         out = self.self_attn.out_proj
         x = residual + self.dropout1(F.linear(att, out.weight, out.bias))
