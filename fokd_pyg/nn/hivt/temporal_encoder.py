@@ -5,8 +5,9 @@ Same parameters and mathematics as the official ``TemporalEncoder`` (pre-norm la
 tokens, a final LayerNorm on the CLS output), computed in ``[N, H, T+1, D/H]`` layout: with
 :func:`torch.nn.functional.scaled_dot_product_attention` in eval mode, and in training,
 where the attention weights get dropout, as ``softmax(q k^T / sqrt(d) + causal) -> dropout
--> @ v`` with batched matmuls and :func:`~fokd_pyg.nn.layers.keep_mask` (on the CPU about
-twice as fast as the fused kernel's own ``bernoulli_`` dropout for heads of 8 features).
+-> @ v`` with batched matmuls and :func:`~fokd_pyg.nn.layers.keep_mask` (on the CPU,
+for heads of 8 features, faster than the fused kernel with its own ``bernoulli_``
+dropout).
 The last layer evaluates only the CLS query, the only output that is read.
 """
 
@@ -29,8 +30,7 @@ def dropout_attention(q: Tensor, k: Tensor, v: Tensor, p: float, causal: bool) -
     ``q [N, H, Sq, dh]``, ``k`` / ``v [N, H, S, dh]``; ``causal`` masks key ``j > i``
     (``Sq == S``). ``Sq = 1`` with ``causal=False`` is the last query over all keys.
     """
-    n, h, sq, dh = q.shape
-    s = k.shape[2]
+    sq, dh, s = q.shape[2], q.shape[3], k.shape[2]
     scores = torch.matmul(q, k.transpose(-1, -2)) * (1.0 / math.sqrt(dh))  # [N, H, Sq, S]
     if causal:
         future = torch.ones(sq, s, dtype=torch.bool, device=q.device).triu(1)
