@@ -120,8 +120,10 @@ def keep_mask(shape: tuple[int, ...] | torch.Size, p: float, like: Tensor) -> Te
 
 
 def keep_scale(p: float) -> float:
-    """``1 / P(keep)`` of :func:`keep_mask`: survivors scaled so the mean is unchanged."""
-    return MASK_LEVELS / (MASK_LEVELS - round(p * MASK_LEVELS))
+    """``1 / P(keep)`` of :func:`keep_mask`: survivors scaled so the mean is unchanged
+    (0 where everything is dropped: there are no survivors)."""
+    kept = MASK_LEVELS - round(p * MASK_LEVELS)
+    return MASK_LEVELS / kept if kept > 0 else 0.0
 
 
 def dropout_multiplier(x: Tensor, p: float) -> Tensor:

@@ -8,7 +8,14 @@ import pytest
 import torch
 from torch import Tensor
 
-from fokd_pyg.nn.layers import Dropout, GatedAttention, fused_linear, keep_mask, keep_scale
+from fokd_pyg.nn.layers import (
+    Dropout,
+    GatedAttention,
+    dropout_multiplier,
+    fused_linear,
+    keep_mask,
+    keep_scale,
+)
 
 
 class _Layer(GatedAttention):
@@ -156,3 +163,6 @@ def test_keep_mask_shapes_and_extremes() -> None:
     assert keep_mask((4, 4), 0.0, like).all()
     assert not keep_mask((4, 4), 1.0, like).any()
     assert keep_mask((0, 3), 0.1, like).shape == (0, 3)
+    assert keep_scale(1.0) == 0.0  # nothing survives: no division by zero
+    x = torch.ones(5, 4)
+    assert torch.equal(x * dropout_multiplier(x, 1.0), torch.zeros(5, 4))
