@@ -11,6 +11,9 @@ With ``--lambda-fd`` / ``--lambda-od`` (or ``--no-mode-kd``: output KD without t
 cross-entropy) the students get folders and a results file of their own
 (``..._lambda_od-5-0-1-10.json``, ``..._no-mode-kd.json``) beside those of the backbone's
 settings, and the teacher and mapless runs of the same tag are reused.
+``--teacher-epochs 32`` trains the teachers longer than the mapless run and the students
+(``teacher-32ep`` folders, ``..._teacher-32ep.json``; the mapless runs are shared). With
+``--jobs 2`` and several seeds the teachers of all seeds are trained first, two at a time.
 
     python benchmarks/distill_efficacy.py --backbone hivt-64 --lr 5e-3 --jobs 2 \
         --data av1-mini:train --val-data av1-mini:val --epochs 12 --threads 2
@@ -34,7 +37,15 @@ import time
 from pathlib import Path
 
 from fokd_pyg.evaluate import format_metrics
-from fokd_pyg.experiment import ABLATIONS, compare, gap_closed, weights_tag
+from fokd_pyg.experiment import (
+    ABLATIONS,
+    compare,
+    gap_closed,
+    teacher_config,
+    teacher_tag,
+    train_teachers,
+    weights_tag,
+)
 from fokd_pyg.train import TrainConfig
 
 RESULTS = Path(__file__).parent / "results"
@@ -46,6 +57,9 @@ def main() -> None:
     parser.add_argument("--data", default="synthetic:scenes=2000")
     parser.add_argument("--val-data", default="synthetic:scenes=500,seed=1000")
     parser.add_argument("--epochs", type=int, default=8)
+    parser.add_argument(
+        "--teacher-epochs", type=int, default=None, help="default: --epochs (see above)"
+    )
     parser.add_argument("--batch-size", type=int, default=32)
     parser.add_argument("--lr", type=float, default=5e-4, help="peak learning rate (cosine)")
     parser.add_argument("--seeds", default="0", help="comma-separated, e.g. 0,1,2")
@@ -83,9 +97,8 @@ def main() -> None:
         options["mode_kd"] = False
     start = time.perf_counter()
     seeds = [int(s) for s in args.seeds.split(",") if s]
-    per_seed = {}
-    for seed in seeds:
-        base = TrainConfig(
+    bases = {
+        seed: TrainConfig(
             backbone=args.backbone,
             data=args.data,
             epochs=args.epochs,
@@ -100,15 +113,24 @@ def main() -> None:
             threads=args.threads,
             progress=not args.quiet,
         )
+        for seed in seeds
+    }
+    roots = {seed: args.runs / tag / f"seed{seed}" for seed in seeds}
+    if args.jobs > 1 and len(seeds) > 1:
+        teachers = [teacher_config(bases[s], roots[s], args.teacher_epochs) for s in seeds]
+        train_teachers(teachers, args.jobs, log=lambda text: print(f"[teachers] {text}"))
+    per_seed = {}
+    for seed in seeds:
         per_seed[seed] = compare(
-            base,
+            bases[seed],
             args.val_data,
-            args.runs / tag / f"seed{seed}",
+            roots[seed],
             ABLATIONS if args.ablations else None,
             options,
             args.val_limit,
             log=lambda text, s=seed: print(f"[seed {s}] {text}", flush=True),
             jobs=args.jobs,
+            teacher_epochs=args.teacher_epochs,
         )
     names = list(per_seed[seeds[0]])
     table = {
@@ -126,7 +148,11 @@ def main() -> None:
         for name in names
         if len(seeds) > 1
     }
-    print(f"\n{args.backbone}: {args.data} -> {args.val_data}, {args.epochs} epochs, seeds {seeds}")
+    teacher_epochs = args.teacher_epochs or args.epochs
+    print(
+        f"\n{args.backbone}: {args.data} -> {args.val_data}, {args.epochs} epochs "
+        f"(teacher {teacher_epochs}), seeds {seeds}"
+    )
     print(format_metrics(table))
     if spread:
         print("standard deviation over the seeds:")
@@ -151,7 +177,8 @@ def main() -> None:
     RESULTS.mkdir(parents=True, exist_ok=True)
     # other distillation weights: the same run folder (teacher and mapless reused), its
     # own results file
-    out = RESULTS / f"distill_efficacy_{tag}{weights_tag(options)}.json"
+    suffix = weights_tag(options) + teacher_tag(bases[seeds[0]], args.teacher_epochs)
+    out = RESULTS / f"distill_efficacy_{tag}{suffix}.json"
     tmp = out.with_suffix(".tmp")
     tmp.write_text(json.dumps(result, indent=2))
     tmp.replace(out)

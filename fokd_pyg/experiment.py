@@ -26,6 +26,9 @@ __all__ = [
     "compare",
     "gap_closed",
     "reusable_run",
+    "teacher_config",
+    "teacher_tag",
+    "train_teachers",
     "weights_tag",
 ]
 
@@ -122,6 +125,61 @@ def _run_one(config: TrainConfig, options: DistillOptions | None) -> float:
     return time.perf_counter() - start
 
 
+def _run_all(
+    pending: dict[str, tuple[TrainConfig, DistillOptions | None]],
+    jobs: int,
+    threads: int | None,
+    log: Callable[[str], None],
+) -> dict[str, float]:
+    """Run every ``name -> (config, options)`` of ``pending`` (see :func:`_run_one`),
+    ``jobs`` at a time in spawned processes with ``threads // jobs`` threads each (one
+    after the other in this process for ``jobs=1``); name -> seconds."""
+    seconds: dict[str, float] = {}
+    if jobs <= 1:
+        for name, (cfg, opt) in pending.items():
+            seconds[name] = _run_one(cfg, opt)
+            log(f"{name}: trained in {seconds[name]:.0f} s")
+        return seconds
+    per_job = max(1, (threads or torch.get_num_threads()) // jobs)
+    context = multiprocessing.get_context("spawn")
+    with ProcessPoolExecutor(max_workers=jobs, mp_context=context) as pool:
+        futures = {
+            name: pool.submit(_run_one, replace(cfg, threads=per_job, progress=False), opt)
+            for name, (cfg, opt) in pending.items()
+        }
+        for name, future in futures.items():
+            seconds[name] = future.result()
+            log(f"{name}: trained in {seconds[name]:.0f} s")
+    return seconds
+
+
+def teacher_tag(base: TrainConfig, teacher_epochs: int | None) -> str:
+    """``"_teacher-32ep"`` for a teacher trained for other than ``base.epochs``, else
+    ``""``: ends the names of its folder, its students' folders and their results."""
+    epochs = teacher_epochs or base.epochs
+    return "" if epochs == base.epochs else f"_teacher-{epochs}ep"
+
+
+def teacher_config(base: TrainConfig, root: Path, teacher_epochs: int | None = None) -> TrainConfig:
+    """The map-based teacher of a comparison run in ``root``: ``base`` with the map
+    input, trained for ``teacher_epochs`` (default ``base.epochs``) into ``root/teacher``
+    (``root/teacher-32ep`` for a teacher trained longer or shorter than the rest)."""
+    epochs = teacher_epochs or base.epochs
+    name = "teacher" if epochs == base.epochs else f"teacher-{epochs}ep"
+    return replace(base, input="map", epochs=epochs, out=str(Path(root) / name))
+
+
+def train_teachers(
+    configs: list[TrainConfig], jobs: int = 1, log: Callable[[str], None] = print
+) -> dict[str, float]:
+    """Train (or reuse, or resume) several teachers, ``jobs`` at a time: the teachers of
+    all seeds of a comparison before their students, so that two teachers share a 2-core
+    CPU instead of one teacher running alone. Folder -> seconds."""
+    pending = {cfg.out: (cfg, None) for cfg in configs}
+    threads = configs[0].threads if configs else None
+    return _run_all(pending, jobs, threads, log)
+
+
 def compare(
     base: TrainConfig,
     val_data: str,
@@ -131,6 +189,7 @@ def compare(
     val_limit: int | None = None,
     log: Callable[[str], None] = print,
     jobs: int = 1,
+    teacher_epochs: int | None = None,
 ) -> dict[str, dict[str, Any]]:
     """Train teacher, mapless baseline and FOKD variants with ``base``'s budget and seed,
     and evaluate each on ``val_data``.
@@ -147,22 +206,27 @@ def compare(
             need it), each in its own process with ``base.threads // jobs`` threads (or
             the machine's threads // jobs). On a 2-core CPU, ``jobs=2`` with one thread
             each trains about 1.3x more scenes per second than two runs in turn.
+        teacher_epochs: Train the teacher this long instead of ``base.epochs`` (the
+            mapless run and the students keep ``base.epochs``): the teacher is an input
+            of distillation, trained once. Its folder is ``teacher-<n>ep`` and the
+            students' folders end in ``_teacher-<n>ep``, so that they sit beside those of
+            the same-budget teacher; the mapless run is shared.
 
     Returns:
         name -> ``{"seconds", "ckpt", "metrics"}`` (+ ``"gap_closed"`` for FOKD runs);
         ``seconds`` is 0 for a run found finished.
     """
     root = Path(root)
-    weights = weights_tag(distill_options)
+    suffix = weights_tag(distill_options) + teacher_tag(base, teacher_epochs)
 
     def folder(name: str, suffix: str = "") -> Path:
         return root / re.sub(r"\W+", "-", (name + suffix).lower())
 
     runs: dict[str, dict[str, Any]] = {}
-    teacher_cfg = replace(base, input="map", out=str(folder("teacher")))
+    teacher_cfg = teacher_config(base, root, teacher_epochs)
     runs["teacher"] = {
         "seconds": _run_one(teacher_cfg, None),
-        "ckpt": str(folder("teacher") / "last.pt"),
+        "ckpt": str(Path(teacher_cfg.out) / "last.pt"),
     }
     log(f"teacher: trained in {runs['teacher']['seconds']:.0f} s")
     pending: dict[str, tuple[TrainConfig, DistillOptions | None]] = {
@@ -172,23 +236,10 @@ def compare(
         options = DistillOptions(
             teacher=runs["teacher"]["ckpt"], **{**(distill_options or {}), **flags}
         )
-        pending[name] = (replace(base, out=str(folder(name, weights))), options)
+        pending[name] = (replace(base, out=str(folder(name, suffix))), options)
     ckpts = {name: str(Path(cfg.out) / "last.pt") for name, (cfg, _) in pending.items()}
-    if jobs > 1:
-        threads = max(1, (base.threads or torch.get_num_threads()) // jobs)
-        context = multiprocessing.get_context("spawn")
-        with ProcessPoolExecutor(max_workers=jobs, mp_context=context) as pool:
-            futures = {
-                name: pool.submit(_run_one, replace(cfg, threads=threads, progress=False), opt)
-                for name, (cfg, opt) in pending.items()
-            }
-            for name, future in futures.items():
-                runs[name] = {"seconds": future.result(), "ckpt": ckpts[name]}
-                log(f"{name}: trained in {runs[name]['seconds']:.0f} s")
-    else:
-        for name, (cfg, opt) in pending.items():
-            runs[name] = {"seconds": _run_one(cfg, opt), "ckpt": ckpts[name]}
-            log(f"{name}: trained in {runs[name]['seconds']:.0f} s")
+    seconds = _run_all(pending, jobs, base.threads, log)
+    runs.update({name: {"seconds": seconds[name], "ckpt": ckpts[name]} for name in pending})
     val_config = TrainConfig(**{**asdict(base), "limit": None})
     val = load_dataset(val_data, val_config, val_limit, progress=base.progress)
     loader = DataLoader(val, batch_size=base.batch_size)

@@ -8,7 +8,14 @@ from pathlib import Path
 import pytest
 
 from fokd_pyg.checkpoint import load_checkpoint, save_checkpoint
-from fokd_pyg.experiment import compare, gap_closed, reusable_run, weights_tag
+from fokd_pyg.experiment import (
+    compare,
+    gap_closed,
+    reusable_run,
+    teacher_config,
+    train_teachers,
+    weights_tag,
+)
 from fokd_pyg.train import TrainConfig, train
 
 VAL = "synthetic:scenes=6,seed=1000"
@@ -112,3 +119,28 @@ def test_compare_with_other_weights_keeps_both_students(tmp_path: Path) -> None:
     del ckpt["config"]["distill"]["mode_kd"]
     save_checkpoint(default["FOKD"]["ckpt"], ckpt)
     assert compare(base, VAL, tmp_path / "runs", log=lambda _: None)["FOKD"]["seconds"] == 0
+
+
+def test_compare_with_a_longer_trained_teacher_shares_only_the_mapless_run(
+    tmp_path: Path,
+) -> None:
+    base = _base(tmp_path)
+    default = compare(base, VAL, tmp_path / "runs", log=lambda _: None)
+    teacher = teacher_config(base, tmp_path / "runs", teacher_epochs=2)
+    assert Path(teacher.out).name == "teacher-2ep" and teacher.epochs == 2
+    assert teacher_config(base, tmp_path / "runs", 1).out == str(tmp_path / "runs" / "teacher")
+    # teachers trained beforehand (as the benchmark does for all seeds) are reused
+    assert train_teachers([teacher], log=lambda _: None)[teacher.out] > 0
+    longer = compare(base, VAL, tmp_path / "runs", log=lambda _: None, teacher_epochs=2)
+    assert longer["teacher"]["seconds"] == 0 and longer["mapless"]["seconds"] == 0
+    assert load_checkpoint(longer["teacher"]["ckpt"])["epoch"] == 1  # two epochs
+    assert Path(longer["FOKD"]["ckpt"]).parent.name == "fokd_teacher-2ep"
+    distilled = load_checkpoint(longer["FOKD"]["ckpt"])["config"]
+    assert distilled["distill"]["teacher"] == longer["teacher"]["ckpt"]
+    assert distilled["epochs"] == 1  # the student keeps the base budget
+    assert longer["mapless"]["metrics"] == default["mapless"]["metrics"]
+    assert longer["teacher"]["metrics"] != default["teacher"]["metrics"]
+    # the same-budget teacher and its student are untouched
+    again = compare(base, VAL, tmp_path / "runs", log=lambda _: None)
+    assert all(entry["seconds"] == 0 for entry in again.values())
+    assert again["FOKD"]["metrics"] == default["FOKD"]["metrics"]
