@@ -27,6 +27,7 @@ Writes benchmarks/results/models.json.
 from __future__ import annotations
 
 import argparse
+import copy
 import json
 import platform
 import statistics
@@ -72,12 +73,14 @@ def matmul_gflops(repeats: int = 20) -> float:
 @dataclass
 class Workload:
     """What is timed of one model: an eval forward at batch 1 (``b1(i)`` on the ``i``-th
-    distinct scene) and batch 32, and one training step on the next distinct batch."""
+    distinct scene) and batch 32, and one training step on the next distinct batch
+    (``step`` None: eval only); ``compile_s``: seconds spent compiling it beforehand."""
 
     module: nn.Module
     b1: Callable[[int], object]
     b32: Callable[[], object]
-    step: Callable[[], object]
+    step: Callable[[], object] | None
+    compile_s: float = 0.0
 
 
 def interleaved_medians(
@@ -104,18 +107,19 @@ def time_workloads(loads: list[Workload], args: argparse.Namespace) -> list[dict
     with torch.no_grad():
         b1 = interleaved_medians([w.b1 for w in loads], args.repeats * 3)
         b32 = interleaved_medians([lambda _, w=w: w.b32() for w in loads], args.repeats)
-    for load in loads:
+    trained = [w for w in loads if w.step is not None]
+    for load in trained:
         load.module.train()
-    steps = interleaved_medians([lambda _, w=w: w.step() for w in loads], args.train_steps, 1)
-    return [
-        {
-            "eval_b1_ms": a * 1e3,
-            "eval_b32_s": b,
-            "train_step_b32_s": c,
-            "train_scenes_per_s": 32 / c,
-        }
-        for a, b, c in zip(b1, b32, steps, strict=True)
-    ]
+    steps = interleaved_medians([lambda _, w=w: w.step() for w in trained], args.train_steps, 1)
+    step_of = dict(zip(map(id, trained), steps, strict=True))
+    rows = []
+    for load, a, b in zip(loads, b1, b32, strict=True):
+        row = {"eval_b1_ms": a * 1e3, "eval_b32_s": b}
+        if id(load) in step_of:
+            c = step_of[id(load)]
+            row.update(train_step_b32_s=c, train_scenes_per_s=32 / c)
+        rows.append(row)
+    return rows
 
 
 def train_step(
@@ -134,7 +138,9 @@ def train_step(
     return step
 
 
-def our_workload(model: nn.Module, graphs: list, args: argparse.Namespace) -> Workload:
+def our_workload(
+    model: nn.Module, graphs: list, args: argparse.Namespace, train: bool = True
+) -> Workload:
     singles = [next(iter(DataLoader([g], batch_size=1))) for g in graphs[: args.single]]
     batch32 = next(iter(DataLoader(graphs[:32], batch_size=32)))
     objective = PredictionObjective(model)
@@ -143,16 +149,47 @@ def our_workload(model: nn.Module, graphs: list, args: argparse.Namespace) -> Wo
         objective,
         lambda i: model(singles[i % len(singles)]),
         lambda: model(batch32),
-        train_step(objective, lambda b: objective(b)["loss"], batches),
+        train_step(objective, lambda b: objective(b)["loss"], batches) if train else None,
     )
+
+
+def compiled_workload(model: nn.Module, graphs: list, args: argparse.Namespace) -> Workload:
+    """Eval-only workload of a ``compile_network()`` copy of ``model``, compiled before
+    return (on every timed scene and the batch of 32, so that no compilation is timed)."""
+    compiled = copy.deepcopy(model).eval().compile_network()
+    load = our_workload(compiled, graphs, args, train=False)
+    start = time.perf_counter()
+    with torch.no_grad():
+        for i in range(args.single):
+            load.b1(i)
+        load.b32()
+    load.compile_s = time.perf_counter() - start
+    return load
+
+
+def compiled_row(timing: dict, load: Workload, eager: dict) -> dict:
+    """The ``compiled`` entry of a result row: latencies, compile seconds, and ratios
+    against the eager model timed beside it."""
+    return {
+        **timing,
+        "compile_s": load.compile_s,
+        "eval_b1_vs_eager": timing["eval_b1_ms"] / eager["eval_b1_ms"],
+        "eval_b32_vs_eager": timing["eval_b32_s"] / eager["eval_b32_s"],
+    }
 
 
 def bench_one(name: str, input: str, graphs: list, args: argparse.Namespace) -> dict:
     torch.manual_seed(0)
     model = build_backbone(name, input)
     params = sum(p.numel() for p in model.parameters())
-    (timing,) = time_workloads([our_workload(model, graphs, args)], args)
-    return {"backbone": name, "input": input, "parameters": params, **timing}
+    loads = [our_workload(model, graphs, args)]
+    if args.compile and hasattr(model, "compile_network"):
+        loads.append(compiled_workload(model, graphs, args))
+    timing, *compiled = time_workloads(loads, args)
+    row = {"backbone": name, "input": input, "parameters": params, **timing}
+    if compiled:
+        row["compiled"] = compiled_row(compiled[0], loads[1], timing)
+    return row
 
 
 def ratios(row: dict, ref: dict, scale: float = 1.0) -> dict:
@@ -208,13 +245,23 @@ def bench_official(name: str, graphs: list, args: argparse.Namespace) -> dict:
         lambda: official(batch32),
         train_step(official, official_loss, batches),
     )
-    theirs, mine_timing = time_workloads([load, our_workload(mine, graphs, args)], args)
-    return {
+    loads = [load, our_workload(mine, graphs, args)]
+    if args.compile:
+        loads.append(compiled_workload(mine, graphs, args))
+    theirs, mine_timing, *compiled = time_workloads(loads, args)
+    out = {
         **theirs,
         "ours": mine_timing,
         **ratios(mine_timing, theirs),
         "max_abs_output_difference": diff,
     }
+    if compiled:
+        out["ours_compiled"] = {
+            **compiled_row(compiled[0], loads[2], mine_timing),
+            "eval_b1_ratio": compiled[0]["eval_b1_ms"] / theirs["eval_b1_ms"],
+            "eval_b32_ratio": compiled[0]["eval_b32_s"] / theirs["eval_b32_s"],
+        }
+    return out
 
 
 def main() -> None:
@@ -232,6 +279,11 @@ def main() -> None:
     parser.add_argument("--out", type=Path, default=RESULTS)
     parser.add_argument(
         "--official", type=Path, default=None, help="checkout of ZikangZhou/HiVT: time it too"
+    )
+    parser.add_argument(
+        "--compile",
+        action="store_true",
+        help="also time eval of a compile_network() copy (HiVT), beside the eager model",
     )
     args = parser.parse_args()
     sys.path.insert(0, str(Path(__file__).parent))  # official_hivt.py
@@ -263,6 +315,14 @@ def main() -> None:
                     f"weights, outputs differ by at most {v['max_abs_output_difference']:.1e}",
                     flush=True,
                 )
+                if "ours_compiled" in v:
+                    c = v["ours_compiled"]
+                    print(
+                        f"{name} compiled network, same run: b1 {c['eval_b1_ms']:.2f} ms "
+                        f"({c['eval_b1_ratio']:.2f}x the official), b32 {c['eval_b32_s']:.3f} s "
+                        f"({c['eval_b32_ratio']:.2f}x); compiled in {c['compile_s']:.0f} s",
+                        flush=True,
+                    )
             rows.append(row)
             print(
                 f"{name:>10} {input:>8}  params {row['parameters']:>10,}  "
@@ -270,6 +330,14 @@ def main() -> None:
                 f"train {row['train_scenes_per_s']:6.1f} scenes/s",
                 flush=True,
             )
+            if "compiled" in row:
+                c = row["compiled"]
+                print(
+                    f"{'':>10} compiled  b1 {c['eval_b1_ms']:7.2f} ms  b32 {c['eval_b32_s']:6.3f} "
+                    f"s  ({c['eval_b1_vs_eager']:.2f}x / {c['eval_b32_vs_eager']:.2f}x eager; "
+                    f"compiled in {c['compile_s']:.0f} s)",
+                    flush=True,
+                )
     gflops = (gflops_before + matmul_gflops()) / 2
     for row in rows:
         row["train_scenes_per_s_per_100gflops"] = row["train_scenes_per_s"] / gflops * 100
@@ -282,6 +350,10 @@ def main() -> None:
                 "train_speedup_raw": raw["train_speedup"],
                 "eval_b1_ratio_raw": raw["eval_b1_ratio"],
             }
+            if "compiled" in row:
+                b1 = row["compiled"]["eval_b1_ms"]
+                row["vs_official"]["compiled_eval_b1_ratio"] = b1 / (official["eval_b1_ms"] / scale)
+                row["vs_official"]["compiled_eval_b1_ratio_raw"] = b1 / official["eval_b1_ms"]
             v = row["vs_official"]
             print(
                 f"{row['backbone']} vs official (normalised by matmul reference): training "

@@ -481,3 +481,49 @@ def test_dropout_attention_is_attention_and_unbiased() -> None:
     torch.manual_seed(1)
     b = dropout_attention(q, k, v_later, 0.3, causal=True)
     torch.testing.assert_close(a[:, :, :3], b[:, :, :3])
+
+
+def _compiled_matches_eager(backend: object) -> None:
+    """A ``compile_network()`` copy gives the eager outputs on scenes of other sizes
+    (one compiled graph with dynamic shapes), and the eager model is unchanged."""
+    import copy
+
+    from fokd_pyg.nn.hivt.model import UNCHUNKED
+
+    model = _model().eval()
+    state = {k: v.clone() for k, v in model.state_dict().items()}
+    fast = copy.deepcopy(model).compile_network(backend=backend)
+    assert all(m.edge_chunk == UNCHUNKED for m in fast.modules() if hasattr(m, "edge_chunk"))
+    graphs = [
+        build_graph(_scene(seed, n=n, lanes=lanes)) for seed, n, lanes in ((0, 6, 40), (1, 9, 70))
+    ]
+    graphs.append(Batch.from_data_list(graphs))
+    with torch.no_grad():
+        for graph in graphs:
+            want, got = model(graph), fast(graph)
+            for key in want:
+                assert torch.allclose(got[key], want[key], atol=1e-5), key
+    assert all(torch.equal(v, state[k]) for k, v in model.state_dict().items())
+    # a copy does not run the original's compiled graph (its own weights count)
+    twin = copy.deepcopy(fast)
+    assert twin._compiled_network is None and fast._compiled_network is not None
+    with torch.no_grad():
+        for param in twin.parameters():
+            param.mul_(0.5)
+        assert not torch.allclose(twin(graphs[0])["loc"], fast(graphs[0])["loc"])
+
+
+def test_compiled_network_traces_as_one_graph_and_matches_eager() -> None:
+    graphs: list[object] = []
+
+    def run_traced(gm: torch.fx.GraphModule, example_inputs: list[Tensor]) -> object:
+        graphs.append(gm)  # dynamo tracing only, no code generation: fast
+        return gm.forward
+
+    _compiled_matches_eager(run_traced)
+    assert len(graphs) == 1  # no graph break, no recompilation for other sizes
+
+
+@pytest.mark.slow
+def test_compiled_network_with_inductor_matches_eager() -> None:
+    _compiled_matches_eager("inductor")

@@ -2,13 +2,22 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable
+from typing import Any
+
+import torch
+import torch.fx.experimental._config as fx_config
 from torch import Tensor, nn
 from torch_geometric.data import HeteroData
 
 from fokd_pyg.nn.hivt.decoder import MLPDecoder
 from fokd_pyg.nn.hivt.global_interactor import GlobalInteractor
-from fokd_pyg.nn.hivt.inputs import prepare_inputs
+from fokd_pyg.nn.hivt.inputs import HiVTInputs, prepare_inputs
 from fokd_pyg.nn.hivt.local_encoder import MAP_CATEGORIES, LocalEncoder
+from fokd_pyg.nn.layers import GatedAttention
+
+#: ``edge_chunk`` of a compiled network: every edge set in one piece.
+UNCHUNKED = 2**62
 
 __all__ = ["HiVT"]
 
@@ -62,9 +71,12 @@ class HiVT(nn.Module):
     summed per code combination and gathered once per edge; dropout draws its mask from
     16-bit fields of 64-bit random integers (:func:`~fokd_pyg.nn.layers.keep_mask`), and
     the training-mode temporal attention applies it with batched matmuls.
-    ``torch.compile`` of the per-edge pipeline was tried and dropped: about 10 % on
-    forward + backward for ~30 s of compilation per process. So was a closed form of
-    ``LayerNorm(Linear(2, D)(u))`` as one ``[E, 4] x [4, D]`` matmul: no faster.
+    For inference, :meth:`compile_network` runs the network after input preparation
+    through ``torch.compile`` (one graph, dynamic shapes). For training it does not pay:
+    compiled forward + backward of the whole network was 1.7x slower than eager, and of
+    the per-edge pipeline alone about 10 % faster for ~30 s of compilation per process.
+    A closed form of ``LayerNorm(Linear(2, D)(u))`` as one ``[E, 4] x [4, D]`` matmul was
+    no faster either.
 
     Args:
         embed_dim: ``D`` (64 or 128 in the paper).
@@ -123,6 +135,7 @@ class HiVT(nn.Module):
         self.decoder = MLPDecoder(embed_dim, embed_dim, future_steps, num_modes)
         al = self.local_encoder.al_encoder
         self._category_sizes = [getattr(al, name).shape[0] for name in al.category_names]
+        self._compiled_network: Callable[[HiVTInputs], tuple[Tensor, Tensor, Tensor]] | None = None
 
     @property
     def requires_map(self) -> bool:
@@ -134,11 +147,53 @@ class HiVT(nn.Module):
         inputs = prepare_inputs(
             data, self.map_source, self.historical_steps, self.local_radius, self._category_sizes
         )
-        local_embed = self.local_encoder(inputs)
-        global_embed = self.global_interactor(local_embed, inputs)
-        loc, scale, pi = self.decoder(local_embed, global_embed, inputs.current)
+        loc, scale, pi = (self._compiled_network or self.network)(inputs)
         return {
             "loc": loc.transpose(0, 1).contiguous(),
             "scale": scale.transpose(0, 1).contiguous(),
             "pi": pi,
         }
+
+    def __getstate__(self) -> dict[str, Any]:
+        # a compiled network is bound to this module's parameters: copies and unpickled
+        # models run eager (compile them again)
+        state = super().__getstate__()
+        state["_compiled_network"] = None
+        return state
+
+    def network(self, inputs: HiVTInputs) -> tuple[Tensor, Tensor, Tensor]:
+        """Local encoder, global interactor and decoder on prepared inputs: ``loc`` and
+        ``scale [K, N, T_fut, 2]``, ``pi [N, K]``. Everything with data-dependent shapes
+        or checks (edge building, input validation) happens before, in
+        :func:`~fokd_pyg.nn.hivt.inputs.prepare_inputs`, so this is one graph for
+        ``torch.compile`` (see :meth:`compile_network`)."""
+        local_embed = self.local_encoder(inputs)
+        global_embed = self.global_interactor(local_embed, inputs)
+        return self.decoder(local_embed, global_embed, inputs.current)
+
+    def compile_network(self, **options: Any) -> HiVT:
+        """Run :meth:`network` through ``torch.compile(dynamic=True, **options)`` from
+        now on (input preparation stays eager); returns ``self``.
+
+        Meant for inference latency: the first calls compile (about a minute on two CPU
+        threads, once more when a scene first brings a new shape case, such as an
+        empty edge set), then the graph runs without Python overhead. Outputs equal the
+        eager ones to float rounding. The per-edge pipelines stop working in chunks of
+        :attr:`~fokd_pyg.nn.layers.GatedAttention.edge_chunk` edges (a chunk count is a
+        branch, and each branch a recompilation). Attaching a
+        :class:`~fokd_pyg.nn.taps.TapRecorder` to a compiled model recompiles it.
+        """
+        for module in self.modules():
+            if isinstance(module, GatedAttention):
+                module.edge_chunk = UNCHUNKED
+        compiled = torch.compile(self.network, dynamic=True, **options)
+
+        def network(inputs: HiVTInputs) -> tuple[Tensor, Tensor, Tensor]:
+            # No duck shaping: sizes that happen to be equal in the first scene (say 20
+            # global edges and T_obs = 20) would share a symbol, and one specialised
+            # would recompile the graph for every scene that breaks the coincidence.
+            with fx_config.patch(use_duck_shape=False):
+                return compiled(inputs)
+
+        self._compiled_network = network
+        return self
