@@ -14,6 +14,8 @@ settings, and the teacher and mapless runs of the same tag are reused.
 ``--teacher-epochs 32`` trains the teachers longer than the mapless run and the students
 (``teacher-32ep`` folders, ``..._teacher-32ep.json``; the mapless runs are shared). With
 ``--jobs 2`` and several seeds the teachers of all seeds are trained first, two at a time.
+Seeds run in separate processes (say one per core) write the same results file: run the
+command once more with all the seeds, which trains nothing again, to tabulate them all.
 
     python benchmarks/distill_efficacy.py --backbone hivt-64 --lr 5e-3 --jobs 2 \
         --data av1-mini:train --val-data av1-mini:val --epochs 12 --threads 2
