@@ -150,8 +150,7 @@ class Dropout(nn.Dropout):
 
 
 #: ``fn(part) -> (key, value)``: keys and values ``[e, H, D/H]`` of the edges ``part``
-#: (contiguous tensors: strided views make the per-edge products several times slower),
-#: without the biases the layer's :meth:`GatedAttention.edge_biases` names.
+#: (contiguous tensors: strided views make the per-edge products several times slower).
 KeyValueFn: TypeAlias = Callable[[slice], tuple[Tensor, Tensor]]
 
 
@@ -169,13 +168,6 @@ class GatedAttention(MessagePassing):
 
     #: Edges per chunk of the per-edge pipelines (see the module docstring).
     edge_chunk: int = 8192
-    #: Names of the key and value ``nn.Linear`` a subclass applies to every edge with
-    #: :meth:`edge_projection` (their biases are added per target, see
-    #: :meth:`edge_biases`); None: its :data:`KeyValueFn` applies whole linears itself.
-    edge_projections: tuple[str, str] | None = None
-    #: Add the biases of :attr:`edge_projections` once per target instead of on every
-    #: edge (:meth:`edge_biases`; the same mathematics). False: on every edge.
-    biases_per_target: bool = True
 
     def __init__(self, embed_dim: int, num_heads: int = 8, dropout: float = 0.1) -> None:
         super().__init__(aggr="add", node_dim=0)
@@ -211,32 +203,6 @@ class GatedAttention(MessagePassing):
         """``[M, D]`` -> ``[M, H, D/H]`` (a view)."""
         return x.view(-1, self.num_heads, self.head_dim)
 
-    def edge_projection(self, x: Tensor) -> tuple[Tensor, Tensor]:
-        """``x [e, D]`` through the per-edge key and value linears named by
-        :attr:`edge_projections`, without their biases where :attr:`biases_per_target`:
-        ``[e, D]`` each."""
-        key, value = (getattr(self, name) for name in self.edge_projections or ())
-        if not self.biases_per_target:
-            return key(x), value(x)
-        return F.linear(x, key.weight), F.linear(x, value.weight)
-
-    def edge_biases(self) -> tuple[Tensor | None, Tensor | None]:
-        """Key and value biases ``[D]`` that the :data:`KeyValueFn` leaves out of every
-        edge: those of the linears named by :attr:`edge_projections` (None: none left
-        out).
-
-        The layer adds them back exactly, once per target instead of once per edge:
-        ``q_i . (k_e + b_k) = q_i . k_e + q_i . b_k`` (a per-target score term,
-        gathered) and ``sum_e a_e (v_e + b_v) = sum_e a_e v_e + b_v sum_e a_e`` (the
-        attention weights summed per target, after dropout). That saves the per-edge
-        bias broadcast of the ``addmm`` and the per-edge bias-gradient reduction of
-        its backward.
-        """
-        if self.edge_projections is None or not self.biases_per_target:
-            return None, None
-        key, value = (getattr(self, name) for name in self.edge_projections)
-        return key.bias, value.bias
-
     def attention_block(
         self,
         query: Tensor,
@@ -267,16 +233,11 @@ class GatedAttention(MessagePassing):
             scores.append((query_part * key).sum(dim=-1))
             values.append(value)
         score = scores[0] if len(scores) == 1 else torch.cat(scores)
-        key_bias, value_bias = self.edge_biases()
-        if key_bias is not None:
-            per_target = (query * key_bias.view(1, self.num_heads, self.head_dim)).sum(-1)
-            score = score + per_target.index_select(0, target)
         out = self.propagate(
             edge_index,
             score=score * (1.0 / math.sqrt(self.head_dim)),
             values=values,
             parts=parts,
-            value_bias=value_bias,
             center=center,
             tap_mask=tap_mask,
             size=(num_src, center.shape[0]),
@@ -295,22 +256,16 @@ class GatedAttention(MessagePassing):
         index: Tensor,
         values: list[Tensor],
         parts: list[slice],
-        value_bias: Tensor | None,
         dim_size: int | None = None,
     ) -> Tensor:
-        """``sum_e alpha_e * (value_e + value_bias)`` into each target by scatter:
-        ``[N_dst, H, D/H]``."""
+        """``sum_e alpha_e * value_e`` into each target by scatter: ``[N_dst, H, D/H]``."""
         size = int(dim_size) if dim_size is not None else int(index.max()) + 1
         out = inputs.new_zeros(size, self.embed_dim)  # rows: index_add / its backward copy rows
         alphas = inputs.split([part.stop - part.start for part in parts])
         for part, alpha, value in zip(parts, alphas, values, strict=True):
             weighted = (value * alpha.unsqueeze(-1)).view(-1, self.embed_dim)
             out = out.index_add(0, index[part], weighted)
-        out = out.view(size, self.num_heads, self.head_dim)
-        if value_bias is not None:
-            weight_sum = inputs.new_zeros(size, self.num_heads).index_add(0, index, inputs)
-            out = out + weight_sum.unsqueeze(-1) * value_bias.view(self.num_heads, self.head_dim)
-        return out
+        return out.view(size, self.num_heads, self.head_dim)
 
     def aggregated(self, inputs: Tensor, tap_mask: Tensor | None) -> Tensor:
         """Hook on the aggregated message ``[N_dst, D]`` before the update (identity)."""

@@ -527,31 +527,3 @@ def test_compiled_network_traces_as_one_graph_and_matches_eager() -> None:
 @pytest.mark.slow
 def test_compiled_network_with_inductor_matches_eager() -> None:
     _compiled_matches_eager("inductor")
-
-
-def test_biases_per_target_are_the_same_function_and_gradients_as_on_every_edge() -> None:
-    """The key / value biases added once per target (the default) against the official
-    way, on every edge: same outputs and parameter gradients in training mode (dropout
-    on, the same masks)."""
-    from fokd_pyg.nn.layers import GatedAttention
-
-    graph = Batch.from_data_list([build_graph(_scene(seed)) for seed in (0, 1)])
-    results = []
-    for per_target in (True, False):
-        model = _model().train()
-        with torch.no_grad():  # biases large enough to matter
-            for name, param in model.named_parameters():
-                if name.endswith("bias"):
-                    param.normal_(0.0, 0.5)
-        for layer in model.modules():
-            if isinstance(layer, GatedAttention):
-                layer.biases_per_target = per_target
-        torch.manual_seed(11)
-        out = model(graph)
-        loss = sum(out[k].square().mean() for k in out)
-        results.append((out, torch.autograd.grad(loss, list(model.parameters()))))
-    (out_a, grad_a), (out_b, grad_b) = results
-    for key in out_a:
-        assert torch.allclose(out_a[key], out_b[key], atol=1e-5), key
-    for a, b in zip(grad_a, grad_b, strict=True):
-        assert torch.allclose(a, b, atol=1e-5, rtol=1e-4)

@@ -40,24 +40,6 @@ class _Layer(GatedAttention):
         return self.feed_forward(out)
 
 
-class _BiasPerTargetLayer(_Layer):
-    """``_Layer`` with the key and value biases left out of the edges (added per target)."""
-
-    edge_projections = ("lin_k", "lin_v")
-
-    def forward(self, x_src: Tensor, x_dst: Tensor, edge_index: Tensor, edge: Tensor) -> Tensor:
-        normed = self.norm1(x_dst)
-
-        def key_value(part: slice) -> tuple[Tensor, Tensor]:
-            per_edge = x_src.index_select(0, edge_index[0, part]) + edge[part]
-            key, value = self.edge_projection(per_edge)
-            return self.heads(key), self.heads(value)
-
-        query = self.heads(self.lin_q(normed))
-        out = x_dst + self.attention_block(query, key_value, normed, edge_index, x_src.shape[0])
-        return self.feed_forward(out)
-
-
 def _hd(layer: GatedAttention) -> tuple[int, int]:
     return layer.num_heads, layer.head_dim
 
@@ -184,38 +166,3 @@ def test_keep_mask_shapes_and_extremes() -> None:
     assert keep_scale(1.0) == 0.0  # nothing survives: no division by zero
     x = torch.ones(5, 4)
     assert torch.equal(x * dropout_multiplier(x, 1.0), torch.zeros(5, 4))
-
-
-@pytest.mark.parametrize("dropout", [0.0, 0.5])
-def test_biases_added_per_target_equal_biases_on_every_edge(dropout: float) -> None:
-    """``q . b_k`` per target and ``b_v * sum(alpha)`` after aggregation are the same
-    function and gradients as whole linears on every edge, also with attention dropout
-    (where the weights of a target no longer sum to 1) and for a target without edges."""
-    torch.manual_seed(3)
-    whole = _Layer(16, 4).double()
-    per_target = _BiasPerTargetLayer(16, 4).double()
-    per_target.load_state_dict(whole.state_dict())
-    with torch.no_grad():  # biases large enough to matter
-        for layer in (whole, per_target):
-            layer.lin_k.bias.copy_(torch.linspace(-2, 2, 16))
-            layer.lin_v.bias.copy_(torch.linspace(3, -1, 16))
-    assert per_target.edge_biases()[0] is per_target.lin_k.bias
-    assert whole.edge_biases() == (None, None)
-    for layer in (whole, per_target):
-        layer.attn_drop.p = dropout
-        layer.train()
-    x_src, x_dst, edge_index, edge = _graph(torch.float64)
-    outs, grads = [], []
-    for layer in (whole, per_target):
-        torch.manual_seed(7)  # the same dropout masks
-        inputs = [t.clone().requires_grad_(True) for t in (x_src, x_dst, edge)]
-        out = layer(*inputs[:2], edge_index, inputs[2])
-        params = [layer.lin_k.weight, layer.lin_v.weight, layer.lin_v.bias, layer.lin_q.bias]
-        outs.append(out)
-        grads.append(torch.autograd.grad(out.square().sum(), inputs + params))
-    assert torch.allclose(outs[0], outs[1], atol=1e-10)
-    for a, b in zip(*grads, strict=True):
-        assert torch.allclose(a, b, atol=1e-9)
-    with torch.no_grad():
-        undropped = whole.eval()(x_src, x_dst, edge_index, edge)
-    assert torch.allclose(outs[0], undropped) == (dropout == 0.0)  # the masks took effect

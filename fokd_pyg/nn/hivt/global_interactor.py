@@ -15,11 +15,7 @@ __all__ = ["GlobalInteractor", "GlobalInteractorLayer"]
 
 
 class GlobalInteractorLayer(GatedAttention):
-    """One global layer: keys / values are node plus edge projections (official names);
-    the ``lin_k_edge`` / ``lin_v_edge`` biases are added per target
-    (:meth:`GatedAttention.edge_biases`)."""
-
-    edge_projections = ("lin_k_edge", "lin_v_edge")
+    """One global layer: keys / values are node plus edge projections (official names)."""
 
     def __init__(self, embed_dim: int, num_heads: int = 8, dropout: float = 0.1) -> None:
         super().__init__(embed_dim, num_heads, dropout)
@@ -37,10 +33,9 @@ class GlobalInteractorLayer(GatedAttention):
         src = edge_index[0]
 
         def key_value(part: slice) -> tuple[Tensor, Tensor]:
-            src_part = src[part]
-            key_edge, value_edge = self.edge_projection(edge_attr[part])
-            key = key_node.index_select(0, src_part) + key_edge
-            value = value_node.index_select(0, src_part) + value_edge
+            edge, src_part = edge_attr[part], src[part]
+            key = key_node.index_select(0, src_part) + self.lin_k_edge(edge)
+            value = value_node.index_select(0, src_part) + self.lin_v_edge(edge)
             return self.heads(key), self.heads(value)
 
         x = x + self.attention_block(query, key_value, normed, edge_index, x.shape[0])

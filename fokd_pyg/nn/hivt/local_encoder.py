@@ -35,8 +35,6 @@ MAP_CATEGORIES: dict[str, tuple[tuple[str, int | None], ...]] = {
 class AAEncoder(GatedAttention):
     """Agent-agent attention at every observed step, in each target agent's frame.
 
-    ``lin_k`` / ``lin_v`` biases are added per target (:meth:`GatedAttention.edge_biases`).
-
     Args:
         historical_steps: ``T`` observed steps.
         node_dim: Size of a displacement (2).
@@ -45,8 +43,6 @@ class AAEncoder(GatedAttention):
         num_heads: Attention heads.
         dropout: Dropout rate.
     """
-
-    edge_projections = ("lin_k", "lin_v")
 
     def __init__(
         self,
@@ -103,8 +99,7 @@ class AAEncoder(GatedAttention):
             c, s = cos.index_select(0, dst), sin.index_select(0, dst)
             x_src = x_flat.index_select(0, edge_index[0, part])
             nbr = self.nbr_embed([rotate_into(x_src, c, s), rotate_into(rel[part], c, s)])
-            key, value = self.edge_projection(nbr)
-            return self.heads(key), self.heads(value)
+            return self.heads(self.lin_k(nbr)), self.heads(self.lin_v(nbr))
 
         normed = self.norm1(center)
         query = self.heads(self.lin_q(normed))
@@ -120,8 +115,7 @@ class ALEncoder(GatedAttention):
     categorical attributes (:data:`MAP_CATEGORIES`): lanes use ``is_intersection``,
     ``turn_direction``, ``traffic_control`` (official); proxies use the source agent's
     type (6 codes) and the proxy's age ``T_obs - 1 - time_step`` (``T_obs - 1`` codes).
-    The aggregated message is tapped as ``map`` before the gated update. ``lin_k`` /
-    ``lin_v`` biases are added per target (:meth:`GatedAttention.edge_biases`).
+    The aggregated message is tapped as ``map`` before the gated update.
 
     Args:
         node_dim: Size of a map vector (2).
@@ -132,8 +126,6 @@ class ALEncoder(GatedAttention):
         map_source: ``"lane"`` or ``"proxy"``.
         historical_steps: ``T_obs`` (sizes the proxy age embedding).
     """
-
-    edge_projections = ("lin_k", "lin_v")
 
     def __init__(
         self,
@@ -205,8 +197,7 @@ class ALEncoder(GatedAttention):
             vector = rotate_into(map_vector.index_select(0, src_part), c, s)
             category = table.index_select(0, edge_code[part])
             embed = self.lane_embed([vector, rotate_into(rel[part], c, s)], [category])
-            key, value = self.edge_projection(embed)
-            return self.heads(key), self.heads(value)
+            return self.heads(self.lin_k(embed)), self.heads(self.lin_v(embed))
 
         normed = self.norm1(x_agent)
         query = self.heads(self.lin_q(normed))
