@@ -164,8 +164,8 @@ def teacher_config(base: TrainConfig, root: Path, teacher_epochs: int | None = N
     """The map-based teacher of a comparison run in ``root``: ``base`` with the map
     input, trained for ``teacher_epochs`` (default ``base.epochs``) into ``root/teacher``
     (``root/teacher-32ep`` for a teacher trained longer or shorter than the rest)."""
+    name = "teacher" + teacher_tag(base, teacher_epochs).removeprefix("_teacher")
     epochs = teacher_epochs or base.epochs
-    name = "teacher" if epochs == base.epochs else f"teacher-{epochs}ep"
     return replace(base, input="map", epochs=epochs, out=str(Path(root) / name))
 
 
