@@ -8,9 +8,10 @@ metric, ``gap closed = (mapless - FOKD) / (mapless - teacher)`` on the seed mean
 reweighting, without decay). Results: ``benchmarks/results/distill_efficacy_<tag>.json``.
 Run folders are reused: finished runs are not trained again, interrupted ones resume.
 With ``--lambda-fd`` / ``--lambda-od`` (or ``--no-mode-kd``: output KD without the mode
-cross-entropy) the students get folders and a results file of their own
-(``..._lambda_od-5-0-1-10.json``, ``..._no-mode-kd.json``) beside those of the backbone's
-settings, and the teacher and mapless runs of the same tag are reused.
+cross-entropy; ``--mode-matching trajectory``: modes paired by distance) the students
+get folders and a results file of their own (``..._lambda_od-5-0-1-10.json``,
+``..._no-mode-kd.json``) beside those of the backbone's settings, and the teacher and
+mapless runs of the same tag are reused.
 ``--teacher-epochs 32`` trains the teachers longer than the mapless run and the students
 (``teacher-32ep`` folders, ``..._teacher-32ep.json``; the mapless runs are shared). With
 ``--jobs 2`` and several seeds the teachers of all seeds are trained first, two at a time.
@@ -38,6 +39,7 @@ import statistics
 import time
 from pathlib import Path
 
+from fokd_pyg.distill.output import MODE_MATCHINGS
 from fokd_pyg.evaluate import format_metrics
 from fokd_pyg.experiment import (
     ABLATIONS,
@@ -73,6 +75,12 @@ def main() -> None:
         "--no-mode-kd", action="store_true", help="output KD without the mode cross-entropy"
     )
     parser.add_argument(
+        "--mode-matching",
+        default="index",
+        choices=MODE_MATCHINGS,
+        help="output KD's mode pairing (index: the method; trajectory: nearest teacher mode)",
+    )
+    parser.add_argument(
         "--model-kwargs", default="{}", help="backbone arguments as JSON, e.g. '{\"dropout\": 0}'"
     )
     parser.add_argument("--ablations", action="store_true")
@@ -97,6 +105,8 @@ def main() -> None:
             options[key] = getattr(args, key)
     if args.no_mode_kd:
         options["mode_kd"] = False
+    if args.mode_matching != "index":
+        options["mode_matching"] = args.mode_matching
     start = time.perf_counter()
     seeds = [int(s) for s in args.seeds.split(",") if s]
     bases = {

@@ -102,6 +102,7 @@ def _distill(args: argparse.Namespace) -> int:
         num_samples=args.num_samples,
         tau=args.tau,
         mode_kd=not args.no_mode_kd,
+        mode_matching=args.mode_matching,
     )
     distill(config, options, resume=args.resume)
     return 0
@@ -195,6 +196,13 @@ def _add_train(sub: argparse._SubParsersAction) -> None:
         "--no-mode-kd", action="store_true", help="output KD without the mode cross-entropy"
     )
     dst.add_argument("--tau", type=float, default=0.5, help="mode cross-entropy temperature")
+    dst.add_argument(
+        "--mode-matching",
+        default="index",
+        choices=("index", "trajectory"),  # fokd_pyg.distill.output.MODE_MATCHINGS
+        help="output KD pairs mode i with teacher mode i (index, the method) or with the "
+        "nearest free teacher mode (trajectory)",
+    )
     dst.add_argument(
         "--taps",
         default=None,

@@ -49,6 +49,8 @@ def test_weights_tag_names_only_settings_other_than_the_defaults() -> None:
     assert weights_tag({"lambda_od": "5,0.1@10"}) == "_lambda_od-5-0-1-10"
     assert weights_tag({"lambda_fd": "10", "mode_kd": False}) == "_lambda_fd-10_no-mode-kd"
     assert weights_tag({"tau": 1.0}) == "_tau-1-0"
+    assert weights_tag({"mode_matching": "trajectory"}) == "_mode_matching-trajectory"
+    assert weights_tag({"mode_matching": "index"}) == ""
 
 
 def _interrupt_after_first_epoch(ckpt: Path) -> None:

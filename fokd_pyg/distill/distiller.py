@@ -93,6 +93,8 @@ class Distiller(nn.Module):
         num_samples: Teacher samples per mode and step for output KD.
         tau: Temperature of the mode cross-entropy.
         mode_kd: Include the mode cross-entropy in output KD (False: regression only).
+        mode_matching: Output KD's pairing of modes, ``"index"`` (the method) or
+            ``"trajectory"`` (see :func:`~fokd_pyg.distill.output.match_teacher_modes`).
         decoder_mode_dim: Mode axis of a per-mode ``decoder_hidden`` (1 or 0).
         hidden_tap: Name of the student tap feeding the adjusted-scale head.
         teacher_distribution: Law of the teacher's modes when ``teacher`` is None.
@@ -120,6 +122,7 @@ class Distiller(nn.Module):
         num_samples: int = 1,
         tau: float = 0.5,
         mode_kd: bool = True,
+        mode_matching: str = "index",
         decoder_mode_dim: int = 1,
         hidden_tap: str = "decoder_hidden",
         teacher_distribution: str | None = None,
@@ -182,6 +185,7 @@ class Distiller(nn.Module):
                 decoder_mode_dim,
                 init_scale,
                 mode_kd,
+                mode_matching,
             )
         self._targets = targets
 

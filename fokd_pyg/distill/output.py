@@ -21,10 +21,19 @@ Classification term. ``CE(softmax(pi_t / tau), log_softmax(pi_s / tau))`` with
 ``tau = 0.5``, averaged over the agents with at least one valid future step (the same
 agents the prediction loss trains). No ``tau^2`` factor. ``mode_kd=False`` drops it
 (an ablation: the regression term alone).
+
+Mode pairing. The method pairs student mode ``i`` with teacher mode ``i``
+(``mode_matching="index"``, the default). ``mode_matching="trajectory"`` (an option,
+not the paper's) pairs them one-to-one by distance instead: per agent, the permutation
+of the teacher modes that minimises the summed mean L2 distance over the valid future
+steps between each student mode and its teacher mode (:func:`match_teacher_modes`), so
+output KD pulls every student mode toward the nearest free teacher mode rather than
+toward the teacher's mode of the same index.
 """
 
 from __future__ import annotations
 
+import itertools
 import math
 
 import torch
@@ -35,8 +44,10 @@ from fokd_pyg.losses import DISTRIBUTIONS
 from fokd_pyg.nn.taps import TapRecord
 
 __all__ = [
+    "MODE_MATCHINGS",
     "AdjustedScaleHead",
     "OutputDistillation",
+    "match_teacher_modes",
     "mode_kd",
     "regression_kd",
     "sample_teacher",
@@ -48,6 +59,56 @@ def _check_distribution(distribution: str) -> str:
     if distribution not in DISTRIBUTIONS:
         raise ValueError(f"output KD knows the distributions {DISTRIBUTIONS}, not {distribution!r}")
     return distribution
+
+
+#: How output KD pairs student and teacher modes (module docstring).
+MODE_MATCHINGS = ("index", "trajectory")
+
+#: Largest ``K`` matched exactly (all ``K!`` permutations); larger ``K`` greedily.
+EXACT_MATCHING_MODES = 6
+
+
+def match_teacher_modes(student_loc: Tensor, teacher_loc: Tensor, valid: Tensor) -> Tensor:
+    """One-to-one pairing of student and teacher modes by trajectory distance.
+
+    The cost of pairing student mode ``k`` with teacher mode ``j`` is the mean L2
+    distance between their locations over the agent's valid future steps (0 for an
+    agent without any, which then keeps the index pairing). For ``K <=``
+    :data:`EXACT_MATCHING_MODES` the permutation with the least total cost is found
+    exactly; above, greedily (the cheapest remaining pair first).
+
+    Args:
+        student_loc: ``[N, K, T, 2]`` student means (used without gradient).
+        teacher_loc: ``[N, K, T, 2]`` teacher means.
+        valid: ``[N, T]`` bool valid future steps.
+
+    Returns:
+        ``perm [N, K]`` long: student mode ``k`` is paired with teacher mode ``perm[n, k]``.
+    """
+    if student_loc.shape != teacher_loc.shape or student_loc.dim() != 4:
+        raise ValueError(
+            f"student loc {list(student_loc.shape)} and teacher loc "
+            f"{list(teacher_loc.shape)} must both be [N, K, T, 2]"
+        )
+    num, modes = student_loc.shape[:2]
+    dist = (student_loc.detach().unsqueeze(2) - teacher_loc.detach().unsqueeze(1)).norm(dim=-1)
+    weight = valid[:, None, None, :].to(dist.dtype)  # dist: [N, K_s, K_t, T]
+    cost = (dist * weight).sum(-1) / weight.sum(-1).clamp(min=1.0)  # [N, K_s, K_t]
+    if modes <= EXACT_MATCHING_MODES:
+        perms = torch.tensor(list(itertools.permutations(range(modes))), device=cost.device)
+        rows = torch.arange(modes, device=cost.device)
+        total = cost[:, rows, perms].sum(-1)  # [N, K!]; the identity comes first
+        return perms[total.argmin(dim=1)]
+    perm = torch.empty(num, modes, dtype=torch.long, device=cost.device)
+    agents = torch.arange(num, device=cost.device)
+    remaining = cost.clone()
+    for _ in range(modes):
+        flat = remaining.view(num, -1).argmin(dim=1)
+        student, teacher = flat // modes, flat % modes
+        perm[agents, student] = teacher
+        remaining[agents, student, :] = math.inf
+        remaining[agents, :, teacher] = math.inf
+    return perm
 
 
 def standard_noise(
@@ -232,6 +293,8 @@ class OutputDistillation(nn.Module):
         init_scale: Initial adjusted scale.
         mode_kd: Add the mode-logit cross-entropy (False: ``cls`` is zero, the loss is
             the regression term alone).
+        mode_matching: ``"index"`` (mode ``i`` with mode ``i``, the method) or
+            ``"trajectory"`` (:func:`match_teacher_modes`).
     """
 
     def __init__(
@@ -246,8 +309,13 @@ class OutputDistillation(nn.Module):
         mode_dim: int = 1,
         init_scale: float = 1.0,
         mode_kd: bool = True,
+        mode_matching: str = "index",
     ) -> None:
         super().__init__()
+        if mode_matching not in MODE_MATCHINGS:
+            raise ValueError(
+                f"mode_matching must be one of {MODE_MATCHINGS}, got {mode_matching!r}"
+            )
         if num_samples < 1:
             raise ValueError(f"num_samples must be >= 1, got {num_samples}")
         if tau <= 0:
@@ -255,7 +323,7 @@ class OutputDistillation(nn.Module):
         self.teacher_distribution = _check_distribution(teacher_distribution)
         self.student_distribution = _check_distribution(student_distribution)
         self.num_samples, self.tau, self.mode_dim = num_samples, tau, mode_dim
-        self.mode_kd = mode_kd
+        self.mode_kd, self.mode_matching = mode_kd, mode_matching
         self.scale_head = AdjustedScaleHead(hidden_dim, future_steps, num_modes, init_scale)
 
     def forward(
@@ -285,6 +353,15 @@ class OutputDistillation(nn.Module):
                     f"student {key} {list(student_out[key].shape)} vs teacher "
                     f"{list(teacher_out[key].shape)}: output KD pairs mode i with mode i"
                 )
+        if self.mode_matching == "trajectory":
+            perm = match_teacher_modes(student_out["loc"], teacher_out["loc"], valid)
+            teacher_out = {
+                "pi": teacher_out["pi"].gather(1, perm),
+                **{
+                    k: teacher_out[k].gather(1, perm[:, :, None, None].expand_as(teacher_out[k]))
+                    for k in ("loc", "scale")
+                },
+            }
         scale = self.scale_head(value, self.mode_dim)
         if scale.shape != student_out["loc"].shape:
             raise ValueError(

@@ -55,6 +55,8 @@ class DistillOptions:
         num_samples: Teacher samples per mode and step for output KD.
         tau: Mode cross-entropy temperature.
         mode_kd: False drops the mode cross-entropy from output KD (ablation).
+        mode_matching: Output KD's mode pairing, ``"index"`` (the method) or
+            ``"trajectory"`` (nearest teacher mode, one-to-one).
     """
 
     teacher: str
@@ -69,6 +71,7 @@ class DistillOptions:
     num_samples: int = 1
     tau: float = 0.5
     mode_kd: bool = True
+    mode_matching: str = "index"
 
 
 class DistillObjective(nn.Module):
@@ -180,6 +183,7 @@ def distill(config: TrainConfig, options: DistillOptions, resume: bool = False) 
             num_samples=options.num_samples,
             tau=options.tau,
             mode_kd=options.mode_kd,
+            mode_matching=options.mode_matching,
         )
         cache = None
         if options.cache_teacher:

@@ -10,6 +10,7 @@ import torch
 from fokd_pyg.distill.output import (
     AdjustedScaleHead,
     OutputDistillation,
+    match_teacher_modes,
     mode_kd,
     regression_kd,
     sample_teacher,
@@ -141,6 +142,59 @@ def test_mode_i_is_matched_with_mode_i() -> None:
     swapped = {"loc": t_loc.flip(1), "pi": torch.zeros(1, 2)}
     assert same["reg"].item() == pytest.approx(0.0, abs=1e-6)  # log 1 + 0
     assert kd(swapped, teacher, torch.zeros(1, 2, 2), valid)["reg"].item() == pytest.approx(10.0)
+
+
+def test_trajectory_matching_pairs_each_student_mode_with_its_nearest_teacher_mode() -> None:
+    # The same scene as above: with trajectory matching the swapped order costs nothing,
+    # and the teacher's mode logits follow their modes.
+    t_loc = torch.zeros(1, 2, 1, 2)
+    t_loc[:, 1] = 10.0
+    t_pi = torch.tensor([[2.0, -1.0]])
+    teacher = {"loc": t_loc, "scale": torch.zeros_like(t_loc), "pi": t_pi}
+    kd = OutputDistillation(hidden_dim=2, future_steps=1, mode_matching="trajectory")
+    valid = torch.ones(1, 1, dtype=torch.bool)
+    swapped = {"loc": t_loc.flip(1), "pi": t_pi.flip(1)}
+    losses = kd(swapped, teacher, torch.zeros(1, 2, 2), valid)
+    assert losses["reg"].item() == pytest.approx(0.0, abs=1e-6)
+    index = OutputDistillation(hidden_dim=2, future_steps=1)
+    aligned = {"loc": t_loc.clone(), "pi": t_pi.clone()}
+    expected = index(aligned, teacher, torch.zeros(1, 2, 2), valid)["cls"]
+    assert losses["cls"].item() == pytest.approx(expected.item())
+
+
+@pytest.mark.parametrize("modes", [4, 6, 8])
+def test_match_teacher_modes_recovers_a_permutation(modes: int) -> None:
+    gen = torch.Generator().manual_seed(modes)
+    teacher = torch.randn(5, modes, 3, 2, generator=gen) * 10.0
+    perm = torch.stack([torch.randperm(modes, generator=gen) for _ in range(5)])
+    student = teacher.gather(1, perm[:, :, None, None].expand_as(teacher)) + 0.01
+    found = match_teacher_modes(student, teacher, torch.ones(5, 3, dtype=torch.bool))
+    assert torch.equal(found, perm)  # exact for K <= 6, greedy above: both find it here
+
+
+def test_match_teacher_modes_minimises_the_total_not_each_mode() -> None:
+    # Student modes at 0 and 1, teacher modes at 0.9 and 2 (along x and y alike): the
+    # cheapest single pair is student 1 -> teacher 0 (0.1), which forces 0 -> 2 (total
+    # 2.1); pairing by index costs 0.9 + 1 = 1.9, the optimum.
+    student = torch.tensor([0.0, 1.0]).view(1, 2, 1, 1).expand(1, 2, 1, 2).contiguous()
+    teacher = torch.tensor([0.9, 2.0]).view(1, 2, 1, 1).expand(1, 2, 1, 2).contiguous()
+    found = match_teacher_modes(student, teacher, torch.ones(1, 1, dtype=torch.bool))
+    assert found.tolist() == [[0, 1]]
+
+
+def test_match_teacher_modes_uses_valid_steps_and_keeps_index_without_any() -> None:
+    teacher = torch.zeros(2, 2, 2, 2)
+    teacher[:, 1, 0] = 5.0  # mode 1 differs only at step 0
+    student = teacher.flip(1).clone()
+    student[:, :, 1] = 100.0  # step 1 is far off for both modes alike
+    valid = torch.tensor([[True, False], [False, False]])
+    found = match_teacher_modes(student, teacher, valid)
+    assert found.tolist() == [[1, 0], [0, 1]]
+
+
+def test_unknown_mode_matching_is_refused() -> None:
+    with pytest.raises(ValueError, match="mode_matching"):
+        OutputDistillation(hidden_dim=2, future_steps=1, mode_matching="endpoint")
 
 
 @pytest.mark.parametrize("distribution", ["laplace", "gaussian"])
