@@ -17,6 +17,16 @@ edge:
   (``index_add``), chunk by chunk;
 * :meth:`GatedAttention.update` is HiVT's gated update.
 
+:meth:`GatedAttention.blocked_attention_block` is the same attention for edge sets with
+many edges per target (agent-lane: some 300), laid out in
+:class:`~fokd_pyg.nn.target_blocks.TargetBlocks`. The key and value projections are
+reassociated onto the targets, where they are cheap: with ``n_e`` the edge embedding,
+``q_i . (W_k n_e + b_k) = (W_k^T q_i) . n_e + q_i . b_k`` per head, and
+``sum_e alpha_e (W_v n_e + b_v) = W_v (sum_e alpha_e n_e) + b_v sum_e alpha_e``. The
+scores and the weighted sums are batched matrix products over blocks of one target's
+edges, so no per-edge key, value, gathered query or product is formed: two of the five
+``[E, D] x [D, D]`` products of every edge and five per-edge elementwise passes go.
+
 The chunking does not change the mathematics; it keeps the intermediates of a chunk in
 cache and in the allocator's reused heap instead of freshly mapped (page-faulting)
 memory, and no ``[E, D]`` key, query or weighted-value tensor is ever materialised in
@@ -46,8 +56,11 @@ from torch import Tensor, nn
 from torch_geometric.nn import MessagePassing
 from torch_geometric.utils import softmax
 
+from fokd_pyg.nn.target_blocks import TargetBlocks
+
 __all__ = [
     "Dropout",
+    "EmbedFn",
     "GatedAttention",
     "KeyValueFn",
     "dropout_multiplier",
@@ -149,6 +162,10 @@ class Dropout(nn.Dropout):
         return x * dropout_multiplier(x, self.p)
 
 
+#: ``fn(slots) -> embedding``: the ``[s, D]`` edge embeddings (the input of the key and
+#: value projections) of the edges in the slots ``slots`` of a :class:`TargetBlocks`.
+EmbedFn: TypeAlias = Callable[[slice], Tensor]
+
 #: ``fn(part) -> (key, value)``: keys and values ``[e, H, D/H]`` of the edges ``part``
 #: (contiguous tensors: strided views make the per-edge products several times slower).
 KeyValueFn: TypeAlias = Callable[[slice], tuple[Tensor, Tensor]]
@@ -238,6 +255,63 @@ class GatedAttention(MessagePassing):
             score=score * (1.0 / math.sqrt(self.head_dim)),
             values=values,
             parts=parts,
+            blocks=None,
+            value_proj=None,
+            center=center,
+            tap_mask=tap_mask,
+            size=(num_src, center.shape[0]),
+        )
+        return self.proj_drop(self.out_proj(out))
+
+    def blocked_attention_block(
+        self,
+        query: Tensor,
+        embed: EmbedFn,
+        key_proj: nn.Linear,
+        value_proj: nn.Linear,
+        center: Tensor,
+        blocks: TargetBlocks,
+        num_src: int,
+        tap_mask: Tensor | None = None,
+    ) -> Tensor:
+        """:meth:`attention_block` with ``key = key_proj(n)``, ``value = value_proj(n)`` of
+        edge embeddings ``n``, reassociated onto the targets (module docstring): ``[N_dst, D]``.
+
+        Args:
+            query: ``[N_dst, H, D/H]`` target queries.
+            embed: Edge embeddings of a slice of slots (:data:`EmbedFn`).
+            key_proj: The ``D -> D`` key projection.
+            value_proj: The ``D -> D`` value projection.
+            center: ``[N_dst, D]`` normalised target features (the gate's input).
+            blocks: The edges grouped by target (:class:`TargetBlocks`).
+            num_src: Number of source nodes.
+            tap_mask: ``[N_dst]`` bool rows of the aggregate that count.
+        """
+        heads, head_dim, dim = self.num_heads, self.head_dim, self.embed_dim
+        query = query * (1.0 / math.sqrt(head_dim))
+        # score = n . (W_k^T q) + q . b_k per head: [N_dst, H, D] and [N_dst, H]
+        key_query = torch.einsum("nhd,hdk->nhk", query, key_proj.weight.view(heads, head_dim, dim))
+        key_bias = (query * key_proj.bias.view(heads, head_dim)).sum(-1, keepdim=True)
+        parts = blocks.parts(self.edge_chunk)
+        scores, embeds = [], []
+        for part in parts:
+            emb = embed(blocks.slots(part)).view(-1, blocks.size, dim)  # [b, B, D]
+            target = blocks.target[part]
+            score = torch.baddbmm(
+                key_bias.index_select(0, target).transpose(1, 2),  # [b, 1, H]
+                emb,
+                key_query.index_select(0, target).transpose(1, 2),  # [b, D, H]
+            )
+            scores.append(score.view(-1, heads))
+            embeds.append(emb)
+        score = scores[0] if len(scores) == 1 else torch.cat(scores)
+        out = self.propagate(
+            blocks.edge_index,
+            score=score.masked_fill(~blocks.valid.unsqueeze(-1), float("-inf")),
+            values=embeds,
+            parts=parts,
+            blocks=blocks,
+            value_proj=value_proj,
             center=center,
             tap_mask=tap_mask,
             size=(num_src, center.shape[0]),
@@ -256,16 +330,47 @@ class GatedAttention(MessagePassing):
         index: Tensor,
         values: list[Tensor],
         parts: list[slice],
+        blocks: TargetBlocks | None,
+        value_proj: nn.Linear | None,
         dim_size: int | None = None,
     ) -> Tensor:
-        """``sum_e alpha_e * value_e`` into each target by scatter: ``[N_dst, H, D/H]``."""
+        """``sum_e alpha_e * value_e`` into each target by scatter: ``[N_dst, H, D/H]``.
+
+        With ``blocks``, ``values`` are the edge embeddings ``[b, B, D]`` of the block
+        parts ``parts`` and ``value_proj`` is applied to their weighted sums.
+        """
         size = int(dim_size) if dim_size is not None else int(index.max()) + 1
+        if blocks is not None and value_proj is not None:
+            return self._aggregate_blocks(inputs, index, values, parts, size, blocks, value_proj)
         out = inputs.new_zeros(size, self.embed_dim)  # rows: index_add / its backward copy rows
         alphas = inputs.split([part.stop - part.start for part in parts])
         for part, alpha, value in zip(parts, alphas, values, strict=True):
             weighted = (value * alpha.unsqueeze(-1)).view(-1, self.embed_dim)
             out = out.index_add(0, index[part], weighted)
         return out.view(size, self.num_heads, self.head_dim)
+
+    def _aggregate_blocks(
+        self,
+        alpha: Tensor,
+        index: Tensor,
+        embeds: list[Tensor],
+        parts: list[slice],
+        size: int,
+        blocks: TargetBlocks,
+        value_proj: nn.Linear,
+    ) -> Tensor:
+        """``W_v (sum_e alpha_e n_e) + b_v sum_e alpha_e`` per target and head."""
+        heads, head_dim, dim = self.num_heads, self.head_dim, self.embed_dim
+        weighted = alpha.new_zeros(size, heads * dim)  # sum_e alpha_eh n_e: [N_dst, H * D]
+        alphas = alpha.split([blocks.size * (part.stop - part.start) for part in parts])
+        for part, part_alpha, emb in zip(parts, alphas, embeds, strict=True):
+            block_alpha = part_alpha.view(-1, blocks.size, heads).transpose(1, 2)  # [b, H, B]
+            block_sum = torch.bmm(block_alpha, emb).view(-1, heads * dim)
+            weighted = weighted.index_add(0, blocks.target[part], block_sum)
+        alpha_sum = alpha.new_zeros(size, heads).index_add(0, index, alpha)  # [N_dst, H]
+        weight = value_proj.weight.view(heads, head_dim, dim)
+        out = torch.einsum("nhk,hdk->nhd", weighted.view(size, heads, dim), weight)
+        return out + value_proj.bias.view(heads, head_dim) * alpha_sum.unsqueeze(-1)
 
     def aggregated(self, inputs: Tensor, tap_mask: Tensor | None) -> Tensor:
         """Hook on the aggregated message ``[N_dst, D]`` before the update (identity)."""

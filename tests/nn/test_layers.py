@@ -16,6 +16,7 @@ from fokd_pyg.nn.layers import (
     keep_mask,
     keep_scale,
 )
+from fokd_pyg.nn.target_blocks import target_blocks
 
 
 class _Layer(GatedAttention):
@@ -27,8 +28,27 @@ class _Layer(GatedAttention):
         self.lin_k = torch.nn.Linear(dim, dim)
         self.lin_v = torch.nn.Linear(dim, dim)
 
-    def forward(self, x_src: Tensor, x_dst: Tensor, edge_index: Tensor, edge: Tensor) -> Tensor:
+    def forward(
+        self,
+        x_src: Tensor,
+        x_dst: Tensor,
+        edge_index: Tensor,
+        edge: Tensor,
+        block_size: int | None = None,
+    ) -> Tensor:
         normed = self.norm1(x_dst)
+        if block_size is not None:  # the blocked path, keys and values reassociated
+            blocks = target_blocks(edge_index, x_dst.shape[0], block_size)
+
+            def embed(slots: slice) -> Tensor:
+                edges = blocks.edge[slots]
+                return x_src.index_select(0, edge_index[0, edges]) + edge[edges]
+
+            query = self.heads(self.lin_q(normed))
+            update = self.blocked_attention_block(
+                query, embed, self.lin_k, self.lin_v, normed, blocks, x_src.shape[0]
+            )
+            return self.feed_forward(x_dst + update)
 
         def key_value(part: slice) -> tuple[Tensor, Tensor]:
             per_edge = x_src.index_select(0, edge_index[0, part]) + edge[part]
@@ -105,6 +125,45 @@ def test_chunked_edges_give_the_same_result_and_gradients() -> None:
     assert torch.allclose(chunked, whole, atol=1e-12)
     for g_whole, g_chunk in zip(grads, torch.autograd.grad(chunked.square().sum(), inputs)):
         assert torch.allclose(g_chunk, g_whole, atol=1e-12)
+
+
+@pytest.mark.parametrize("block_size", [1, 2, 3, 8])
+def test_blocked_attention_matches_dense_reference(block_size: int) -> None:
+    torch.manual_seed(3)
+    layer = _Layer(16, 4).double().eval()
+    x_src, x_dst, edge_index, edge = _graph(torch.float64)
+    dense = _dense(layer, x_src, x_dst, edge_index, edge)
+    blocked = layer(x_src, x_dst, edge_index, edge, block_size=block_size)
+    assert torch.allclose(blocked, dense, atol=1e-10)  # target 3, without edges, included
+    layer.edge_chunk = 2  # parts of max(1, 2 // B) blocks
+    assert torch.allclose(layer(x_src, x_dst, edge_index, edge, block_size), dense, atol=1e-10)
+
+
+def test_blocked_attention_gradients_match_the_per_edge_path() -> None:
+    torch.manual_seed(4)
+    layer = _Layer(16, 4).double().eval()
+    x_src, x_dst, edge_index, edge = _graph(torch.float64)
+    inputs = [t.clone().requires_grad_(True) for t in (x_src, x_dst, edge)]
+    per_edge = torch.autograd.grad(layer(*inputs[:2], edge_index, inputs[2]).sin().sum(), inputs)
+    blocked = layer(*inputs[:2], edge_index, inputs[2], block_size=2).sin().sum()
+    for g_edge, g_block in zip(per_edge, torch.autograd.grad(blocked, inputs), strict=True):
+        assert torch.allclose(g_block, g_edge, atol=1e-10)
+    params = dict(layer.named_parameters())
+    g_edge = torch.autograd.grad(layer(x_src, x_dst, edge_index, edge).sin().sum(), params.values())
+    out = layer(x_src, x_dst, edge_index, edge, block_size=3).sin().sum()
+    for name, a, b in zip(params, g_edge, torch.autograd.grad(out, params.values()), strict=True):
+        assert torch.allclose(a, b, atol=1e-10), name
+
+
+def test_blocked_attention_gradcheck() -> None:
+    torch.manual_seed(5)
+    layer = _Layer(8, 2).double().eval()
+    x_src, x_dst, edge_index, edge = _graph(torch.float64)
+    x_src, x_dst, edge = x_src[:, :8], x_dst[:, :8], edge[:, :8]
+    inputs = tuple(t.clone().requires_grad_(True) for t in (x_src, x_dst, edge))
+    assert torch.autograd.gradcheck(
+        lambda a, b, e: layer(a, b, edge_index, e, block_size=2), inputs, eps=1e-6, atol=1e-5
+    )
 
 
 def test_fused_attention_gradcheck() -> None:

@@ -15,8 +15,13 @@ from torch import Tensor
 from torch_geometric.data import HeteroData
 
 from fokd_pyg.nn.hivt.edges import agent_step_edges, current_pairs, scene_pairs
+from fokd_pyg.nn.target_blocks import TargetBlocks, target_blocks
 
-__all__ = ["HiVTInputs", "prepare_inputs"]
+__all__ = ["MAP_BLOCK_SIZE", "HiVTInputs", "prepare_inputs"]
+
+#: Block size of the agent-map attention's edge blocks (agents have some 300 map
+#: nodes within 50 m in Argoverse 1; 16 and 32 ran alike, 8 slower).
+MAP_BLOCK_SIZE = 16
 
 #: Categorical fields of each map source, in the order of ``MAP_CATEGORIES``.
 _MAP_FIELDS: dict[str, tuple[str, ...]] = {
@@ -46,6 +51,10 @@ class HiVTInputs:
         map_categories: ``[M]`` long codes, one tensor per categorical attribute.
         map_edge_index: ``[2, E_m]`` (map node, agent) within the radius.
         map_rel: ``[E_m, 2]`` map node position minus the agent's current position.
+        map_blocks: ``map_edge_index`` grouped by agent in blocks of
+            :data:`MAP_BLOCK_SIZE` (:func:`~fokd_pyg.nn.target_blocks.target_blocks`),
+            for the blocked agent-map attention (None: the per-edge attention, the
+            same function).
     """
 
     x: Tensor
@@ -64,6 +73,7 @@ class HiVTInputs:
     map_categories: list[Tensor]
     map_edge_index: Tensor
     map_rel: Tensor
+    map_blocks: TargetBlocks | None
 
 
 def _scene_ids(data: HeteroData) -> str:
@@ -170,4 +180,5 @@ def prepare_inputs(
         map_categories=categories,
         map_edge_index=map_edge_index,
         map_rel=map_rel,
+        map_blocks=target_blocks(map_edge_index, num, MAP_BLOCK_SIZE),
     )

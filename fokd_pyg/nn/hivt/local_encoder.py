@@ -17,6 +17,7 @@ from fokd_pyg.nn.hivt.inputs import HiVTInputs
 from fokd_pyg.nn.hivt.temporal_encoder import TemporalEncoder
 from fokd_pyg.nn.layers import GatedAttention, init_weights
 from fokd_pyg.nn.taps import Tap
+from fokd_pyg.nn.target_blocks import TargetBlocks
 
 __all__ = ["AAEncoder", "ALEncoder", "LocalEncoder", "MAP_CATEGORIES"]
 
@@ -166,6 +167,7 @@ class ALEncoder(GatedAttention):
         cos: Tensor,
         sin: Tensor,
         tap_mask: Tensor | None = None,
+        blocks: TargetBlocks | None = None,
     ) -> Tensor:
         """Agent features after attending to the map.
 
@@ -178,6 +180,9 @@ class ALEncoder(GatedAttention):
             cos: ``[N]`` cosine of each agent's heading.
             sin: ``[N]`` sine of each agent's heading.
             tap_mask: ``[N]`` bool rows for the ``map`` tap.
+            blocks: ``edge_index`` grouped by agent (:func:`target_blocks`); the
+                attention then runs blocked (:meth:`blocked_attention_block`, the same
+                function). None: per edge.
 
         Returns:
             ``[N, D]``.
@@ -191,20 +196,35 @@ class ALEncoder(GatedAttention):
         table, code = self.category_table(categories)
         edge_code = code.index_select(0, src)
 
-        def key_value(part: slice) -> tuple[Tensor, Tensor]:
-            src_part, dst_part = src[part], dst[part]
+        def embed(edges: slice | Tensor) -> Tensor:
+            """``[e, D]`` embeddings of the edges ``edges`` (a slice or edge indices)."""
+            dst_part = dst[edges]
             c, s = cos.index_select(0, dst_part), sin.index_select(0, dst_part)
-            vector = rotate_into(map_vector.index_select(0, src_part), c, s)
-            category = table.index_select(0, edge_code[part])
-            embed = self.lane_embed([vector, rotate_into(rel[part], c, s)], [category])
-            return self.heads(self.lin_k(embed)), self.heads(self.lin_v(embed))
+            vector = rotate_into(map_vector.index_select(0, src[edges]), c, s)
+            category = table.index_select(0, edge_code[edges])
+            return self.lane_embed([vector, rotate_into(rel[edges], c, s)], [category])
+
+        def key_value(part: slice) -> tuple[Tensor, Tensor]:
+            emb = embed(part)
+            return self.heads(self.lin_k(emb)), self.heads(self.lin_v(emb))
 
         normed = self.norm1(x_agent)
         query = self.heads(self.lin_q(normed))
-        x_agent = x_agent + self.attention_block(
-            query, key_value, normed, edge_index, map_vector.shape[0], tap_mask
-        )
-        return self.feed_forward(x_agent)
+        num_src = map_vector.shape[0]
+        if blocks is None:
+            update = self.attention_block(query, key_value, normed, edge_index, num_src, tap_mask)
+        else:
+            update = self.blocked_attention_block(
+                query,
+                lambda slots: embed(blocks.edge[slots]),
+                self.lin_k,
+                self.lin_v,
+                normed,
+                blocks,
+                num_src,
+                tap_mask,
+            )
+        return self.feed_forward(x_agent + update)
 
     def category_table(self, categories: list[Tensor]) -> tuple[Tensor, Tensor]:
         """Sum of the categorical embeddings for every code combination, and node codes.
@@ -278,5 +298,6 @@ class LocalEncoder(nn.Module):
             inputs.cos,
             inputs.sin,
             inputs.current,
+            inputs.map_blocks,
         )
         return self.tap_fusion(out, inputs.current)
