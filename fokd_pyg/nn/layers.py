@@ -56,7 +56,7 @@ from torch import Tensor, nn
 from torch_geometric.nn import MessagePassing
 from torch_geometric.utils import softmax
 
-from fokd_pyg.nn.target_blocks import TargetBlocks
+from fokd_pyg.nn.target_blocks import TargetBlocks, block_softmax, block_sum
 
 __all__ = [
     "Dropout",
@@ -319,10 +319,19 @@ class GatedAttention(MessagePassing):
         return self.proj_drop(self.out_proj(out))
 
     def message(
-        self, score: Tensor, index: Tensor, ptr: Tensor | None, size_i: int | None
+        self,
+        score: Tensor,
+        index: Tensor,
+        ptr: Tensor | None,
+        size_i: int | None,
+        blocks: TargetBlocks | None,
     ) -> Tensor:
-        """Attention weights ``[E, H]``: softmax of the scaled scores over each target."""
-        return self.attn_drop(softmax(score, index, ptr, size_i))
+        """Attention weights ``[E, H]``: softmax of the scaled scores over each target
+        (over each target's slots, with ``blocks``)."""
+        if blocks is None:
+            return self.attn_drop(softmax(score, index, ptr, size_i))
+        num = int(size_i) if size_i is not None else int(index.max()) + 1
+        return self.attn_drop(block_softmax(score, blocks, num))
 
     def aggregate(
         self,
@@ -365,9 +374,9 @@ class GatedAttention(MessagePassing):
         alphas = alpha.split([blocks.size * (part.stop - part.start) for part in parts])
         for part, part_alpha, emb in zip(parts, alphas, embeds, strict=True):
             block_alpha = part_alpha.view(-1, blocks.size, heads).transpose(1, 2)  # [b, H, B]
-            block_sum = torch.bmm(block_alpha, emb).view(-1, heads * dim)
-            weighted = weighted.index_add(0, blocks.target[part], block_sum)
-        alpha_sum = alpha.new_zeros(size, heads).index_add(0, index, alpha)  # [N_dst, H]
+            summed = torch.bmm(block_alpha, emb).view(-1, heads * dim)
+            weighted = weighted.index_add(0, blocks.target[part], summed)
+        alpha_sum = block_sum(alpha, blocks, size)  # [N_dst, H]
         weight = value_proj.weight.view(heads, head_dim, dim)
         out = torch.einsum("nhk,hdk->nhd", weighted.view(size, heads, dim), weight)
         return out + value_proj.bias.view(heads, head_dim) * alpha_sum.unsqueeze(-1)

@@ -22,7 +22,7 @@ from dataclasses import dataclass
 import torch
 from torch import Tensor
 
-__all__ = ["TargetBlocks", "target_blocks"]
+__all__ = ["TargetBlocks", "block_softmax", "block_sum", "target_blocks"]
 
 
 @dataclass(frozen=True)
@@ -87,3 +87,30 @@ def target_blocks(edge_index: Tensor, num_targets: int, size: int) -> TargetBloc
     valid = rank < degree[slot_target]
     edge = order[first_edge[slot_target] + torch.minimum(rank, degree[slot_target] - 1)]
     return TargetBlocks(size, edge, valid, target, edge_index[:, edge])
+
+
+def block_sum(values: Tensor, blocks: TargetBlocks, num_targets: int) -> Tensor:
+    """Sum of per-slot ``values [S, ...]`` over each target's slots: ``[num_targets, ...]``
+    (a dense sum over every block's slots, then a scatter of the block sums)."""
+    per_block = values.view(blocks.num_blocks, blocks.size, *values.shape[1:]).sum(dim=1)
+    out = per_block.new_zeros(num_targets, *values.shape[1:])
+    return out.index_add(0, blocks.target, per_block)
+
+
+def block_softmax(score: Tensor, blocks: TargetBlocks, num_targets: int) -> Tensor:
+    """Softmax of ``score [S, H]`` over each target's slots, ``[S, H]``.
+
+    The same function as :func:`torch_geometric.utils.softmax` over the slots' targets
+    (padding slots must hold ``-inf`` and get weight 0), with the reductions done densely
+    per block and only the per-block maxima and sums scattered: ``S / B`` rows instead
+    of ``S``. As there, the maximum that is subtracted carries no gradient.
+    """
+    heads = score.shape[-1]
+    per_block = score.view(blocks.num_blocks, blocks.size, heads)
+    block_max = per_block.detach().amax(dim=1)  # [nb, H]; every block has a real slot
+    index = blocks.target.unsqueeze(-1).expand(-1, heads)
+    top = block_max.new_full((num_targets, heads), float("-inf"))
+    top = top.scatter_reduce(0, index, block_max, "amax")
+    exp = (per_block - top.index_select(0, blocks.target).unsqueeze(1)).exp()
+    total = block_sum(exp.view_as(score), blocks, num_targets)
+    return (exp / total.index_select(0, blocks.target).unsqueeze(1)).view_as(score)

@@ -4,8 +4,9 @@ from __future__ import annotations
 
 import pytest
 import torch
+from torch_geometric.utils import softmax
 
-from fokd_pyg.nn.target_blocks import target_blocks
+from fokd_pyg.nn.target_blocks import block_softmax, block_sum, target_blocks
 
 
 def test_layout_by_hand() -> None:
@@ -57,3 +58,27 @@ def test_bad_size_and_targets_are_refused() -> None:
         target_blocks(edge_index, 4, 0)
     with pytest.raises(ValueError, match=r"edge targets must lie in \[0, 3\)"):
         target_blocks(edge_index, 3, 2)
+
+
+def test_block_softmax_and_sum_equal_the_per_slot_scatter_versions() -> None:
+    gen = torch.Generator().manual_seed(0)
+    dst = torch.randint(0, 9, (70,), generator=gen)
+    dst[dst == 4] = 5  # a target without slots: zero sum
+    blocks = target_blocks(torch.stack((dst, dst)), 9, size=4)
+    score = torch.randn(blocks.edge.numel(), 3, generator=gen, dtype=torch.float64)
+    score = score.masked_fill(~blocks.valid.unsqueeze(-1), float("-inf"))
+    score.requires_grad_(True)
+    target = blocks.edge_index[1]
+    expected = softmax(score, target, num_nodes=9)
+    alpha = block_softmax(score, blocks, 9)
+    assert torch.allclose(alpha, expected, atol=1e-12)
+    assert torch.all(alpha[~blocks.valid] == 0)
+    weight = torch.randn(alpha.shape, generator=gen, dtype=torch.float64)
+    (g_expected,) = torch.autograd.grad((expected * weight).sum(), score)
+    (g_alpha,) = torch.autograd.grad((alpha * weight).sum(), score)
+    assert torch.allclose(g_alpha, g_expected, atol=1e-12)
+    summed = block_sum(alpha, blocks, 9)
+    zeros = torch.zeros(9, 3, dtype=torch.float64)
+    assert torch.allclose(summed, zeros.index_add(0, target, alpha))
+    assert torch.allclose(summed[dst.unique()], torch.ones_like(summed[dst.unique()]))
+    assert torch.all(summed[4] == 0)
