@@ -66,7 +66,12 @@ class HiVT(nn.Module):
     steps (no loop over steps); all agent-pair edges come from one vectorised all-pairs
     set per scene, built once per forward; the attention layers are
     :class:`~fokd_pyg.nn.layers.GatedAttention` message-passing layers (queries per node,
-    keys / values / scores per edge chunk, PyG softmax, scatter aggregation); the last
+    keys / values / scores per edge chunk, PyG softmax, scatter aggregation); the
+    agent-map layer, with some 300 map nodes per agent, groups its edges by agent in
+    blocks of 16 and moves the key and value projections onto the agents
+    (:meth:`~fokd_pyg.nn.layers.GatedAttention.blocked_attention_block`: batched matmuls
+    per block, a softmax reduced per block; the agent-agent layer, with about ten
+    neighbours per agent-step, ran 1.2x slower that way and stays per edge); the last
     temporal layer evaluates only the CLS query; the categorical map embeddings are
     summed per code combination and gathered once per edge; dropout draws its mask from
     16-bit fields of 64-bit random integers (:func:`~fokd_pyg.nn.layers.keep_mask`), and
