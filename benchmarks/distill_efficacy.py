@@ -8,7 +8,8 @@ metric, ``gap closed = (mapless - FOKD) / (mapless - teacher)`` on the seed mean
 reweighting, without decay). Results: ``benchmarks/results/distill_efficacy_<tag>.json``.
 Run folders are reused: finished runs are not trained again, interrupted ones resume.
 With ``--lambda-fd`` / ``--lambda-od`` (or ``--no-mode-kd``: output KD without the mode
-cross-entropy; ``--mode-matching trajectory``: modes paired by distance) the students
+cross-entropy; ``--mode-matching trajectory``: modes paired by distance;
+``--num-samples S``: teacher samples per mode and step) the students
 get folders and a results file of their own (``..._lambda_od-5-0-1-10.json``,
 ``..._no-mode-kd.json``) beside those of the backbone's settings, and the teacher and
 mapless runs of the same tag are reused.
@@ -81,6 +82,9 @@ def main() -> None:
         help="output KD's mode pairing (index: the method; trajectory: nearest teacher mode)",
     )
     parser.add_argument(
+        "--num-samples", type=int, default=1, help="teacher samples per mode and step"
+    )
+    parser.add_argument(
         "--model-kwargs", default="{}", help="backbone arguments as JSON, e.g. '{\"dropout\": 0}'"
     )
     parser.add_argument("--ablations", action="store_true")
@@ -107,6 +111,8 @@ def main() -> None:
         options["mode_kd"] = False
     if args.mode_matching != "index":
         options["mode_matching"] = args.mode_matching
+    if args.num_samples != 1:
+        options["num_samples"] = args.num_samples
     start = time.perf_counter()
     seeds = [int(s) for s in args.seeds.split(",") if s]
     bases = {

@@ -65,14 +65,15 @@ _TAGGED_OPTIONS = {
     "mode_kd": True,
     "tau": 0.5,
     "mode_matching": "index",
+    "num_samples": 1,
 }
 
 
 def weights_tag(distill_options: dict[str, Any] | None) -> str:
     """``"_lambda_od-5-0-1-10"`` for distillation settings other than the backbone's
     (``lambda_fd`` / ``lambda_od`` given, ``mode_kd`` False -> ``"_no-mode-kd"``, ``tau``
-    not 0.5, ``mode_matching`` not ``"index"``), ``""`` for none: names the folders and
-    results of students distilled with them."""
+    not 0.5, ``mode_matching`` not ``"index"``, ``num_samples`` not 1), ``""`` for none:
+    names the folders and results of students distilled with them."""
     options = distill_options or {}
     parts = []
     for key, default in _TAGGED_OPTIONS.items():
