@@ -11,7 +11,8 @@ With ``--lambda-fd`` / ``--lambda-od`` (or ``--no-mode-kd``: output KD without t
 cross-entropy; ``--mode-matching trajectory``: modes paired by distance;
 ``--num-samples S``: teacher samples per mode and step) the students
 get folders and a results file of their own (``..._lambda_od-5-0-1-10.json``,
-``..._no-mode-kd.json``) beside those of the backbone's settings, and the teacher and
+``..._no-mode-kd.json``, ``..._mode_matching-trajectory.json``,
+``..._num_samples-8.json``) beside those of the backbone's settings, and the teacher and
 mapless runs of the same tag are reused.
 ``--teacher-epochs 32`` trains the teachers longer than the mapless run and the students
 (``teacher-32ep`` folders, ``..._teacher-32ep.json``; the mapless runs are shared). With

@@ -93,3 +93,16 @@ def test_teacher_refuses_a_mapless_batch() -> None:
     model = build_backbone("track-mlp", "map")
     with pytest.raises(ValueError, match="'lane'"), torch.no_grad():
         model(next(iter(DataLoader([graph], batch_size=1))))
+
+
+def test_mode_matching_choices_are_the_library_ones() -> None:
+    from fokd_pyg.cli import build_parser
+    from fokd_pyg.distill.output import MODE_MATCHINGS
+
+    parser = build_parser()
+    distill = next(
+        a
+        for a in parser._subparsers._group_actions[0].choices["distill"]._actions  # type: ignore[union-attr]
+        if a.dest == "mode_matching"
+    )
+    assert tuple(distill.choices) == MODE_MATCHINGS

@@ -33,6 +33,7 @@ toward the teacher's mode of the same index.
 
 from __future__ import annotations
 
+import functools
 import itertools
 import math
 
@@ -68,6 +69,12 @@ MODE_MATCHINGS = ("index", "trajectory")
 EXACT_MATCHING_MODES = 6
 
 
+@functools.lru_cache(maxsize=8)
+def _permutations(modes: int) -> Tensor:
+    """All ``modes!`` permutations of ``range(modes)``, ``[modes!, modes]``, identity first."""
+    return torch.tensor(list(itertools.permutations(range(modes))), dtype=torch.long)
+
+
 def match_teacher_modes(student_loc: Tensor, teacher_loc: Tensor, valid: Tensor) -> Tensor:
     """One-to-one pairing of student and teacher modes by trajectory distance.
 
@@ -90,12 +97,14 @@ def match_teacher_modes(student_loc: Tensor, teacher_loc: Tensor, valid: Tensor)
             f"student loc {list(student_loc.shape)} and teacher loc "
             f"{list(teacher_loc.shape)} must both be [N, K, T, 2]"
         )
-    num, modes = student_loc.shape[:2]
+    num, modes, steps = student_loc.shape[:3]
+    if valid.shape != (num, steps):
+        raise ValueError(f"valid has shape {list(valid.shape)}, expected [{num}, {steps}]")
     dist = (student_loc.detach().unsqueeze(2) - teacher_loc.detach().unsqueeze(1)).norm(dim=-1)
     weight = valid[:, None, None, :].to(dist.dtype)  # dist: [N, K_s, K_t, T]
     cost = (dist * weight).sum(-1) / weight.sum(-1).clamp(min=1.0)  # [N, K_s, K_t]
     if modes <= EXACT_MATCHING_MODES:
-        perms = torch.tensor(list(itertools.permutations(range(modes))), device=cost.device)
+        perms = _permutations(modes).to(cost.device)
         rows = torch.arange(modes, device=cost.device)
         total = cost[:, rows, perms].sum(-1)  # [N, K!]; the identity comes first
         return perms[total.argmin(dim=1)]
@@ -103,7 +112,7 @@ def match_teacher_modes(student_loc: Tensor, teacher_loc: Tensor, valid: Tensor)
     agents = torch.arange(num, device=cost.device)
     remaining = cost.clone()
     for _ in range(modes):
-        flat = remaining.view(num, -1).argmin(dim=1)
+        flat = remaining.view(num, modes * modes).argmin(dim=1)
         student, teacher = flat // modes, flat % modes
         perm[agents, student] = teacher
         remaining[agents, student, :] = math.inf
@@ -351,7 +360,8 @@ class OutputDistillation(nn.Module):
             if student_out[key].shape != teacher_out[key].shape:
                 raise ValueError(
                     f"student {key} {list(student_out[key].shape)} vs teacher "
-                    f"{list(teacher_out[key].shape)}: output KD pairs mode i with mode i"
+                    f"{list(teacher_out[key].shape)}: output KD needs the same agents, "
+                    "modes and steps"
                 )
         if self.mode_matching == "trajectory":
             perm = match_teacher_modes(student_out["loc"], teacher_out["loc"], valid)

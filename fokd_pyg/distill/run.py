@@ -24,6 +24,7 @@ from torch.utils.data import Subset
 from torch_geometric.loader import DataLoader
 
 from fokd_pyg.distill.distiller import DEFAULT_FEATURE_TAPS, Distiller
+from fokd_pyg.distill.output import MODE_MATCHINGS
 from fokd_pyg.distill.schedule import Constant, parse_schedule
 from fokd_pyg.distill.teacher_cache import (
     TeacherAnnotated,
@@ -72,6 +73,12 @@ class DistillOptions:
     tau: float = 0.5
     mode_kd: bool = True
     mode_matching: str = "index"
+
+    def __post_init__(self) -> None:
+        if self.mode_matching not in MODE_MATCHINGS:
+            raise ValueError(
+                f"mode_matching must be one of {MODE_MATCHINGS}, got {self.mode_matching!r}"
+            )
 
 
 class DistillObjective(nn.Module):

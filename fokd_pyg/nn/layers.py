@@ -24,8 +24,11 @@ reassociated onto the targets, where they are cheap: with ``n_e`` the edge embed
 ``q_i . (W_k n_e + b_k) = (W_k^T q_i) . n_e + q_i . b_k`` per head, and
 ``sum_e alpha_e (W_v n_e + b_v) = W_v (sum_e alpha_e n_e) + b_v sum_e alpha_e``. The
 scores and the weighted sums are batched matrix products over blocks of one target's
-edges, so no per-edge key, value, gathered query or product is formed: two of the five
-``[E, D] x [D, D]`` products of every edge and five per-edge elementwise passes go.
+edges, so no per-edge key, value, gathered query or key-query product is formed (only
+the ``[E, H]`` scores): two of the five ``[E, D] x [D, D]`` products of every edge and
+five per-edge elementwise passes go. The key bias term ``q . b_k`` is the same for every
+edge of a target and head, so the softmax removes it (in both paths); it is kept so that
+the scores are those of the per-edge path.
 
 The chunking does not change the mathematics; it keeps the intermediates of a chunk in
 cache and in the allocator's reused heap instead of freshly mapped (page-faulting)
@@ -163,7 +166,8 @@ class Dropout(nn.Dropout):
 
 
 #: ``fn(slots) -> embedding``: the ``[s, D]`` edge embeddings (the input of the key and
-#: value projections) of the edges in the slots ``slots`` of a :class:`TargetBlocks`.
+#: value projections) of the edges in the slots ``slots`` of a :class:`TargetBlocks`
+#: (the caller maps slots to edges with ``blocks.edge[slots]``).
 EmbedFn: TypeAlias = Callable[[slice], Tensor]
 
 #: ``fn(part) -> (key, value)``: keys and values ``[e, H, D/H]`` of the edges ``part``
@@ -250,18 +254,8 @@ class GatedAttention(MessagePassing):
             scores.append((query_part * key).sum(dim=-1))
             values.append(value)
         score = scores[0] if len(scores) == 1 else torch.cat(scores)
-        out = self.propagate(
-            edge_index,
-            score=score * (1.0 / math.sqrt(self.head_dim)),
-            values=values,
-            parts=parts,
-            blocks=None,
-            value_proj=None,
-            center=center,
-            tap_mask=tap_mask,
-            size=(num_src, center.shape[0]),
-        )
-        return self.proj_drop(self.out_proj(out))
+        score = score * (1.0 / math.sqrt(self.head_dim))
+        return self._attend(edge_index, score, values, parts, None, None, center, tap_mask, num_src)
 
     def blocked_attention_block(
         self,
@@ -280,14 +274,16 @@ class GatedAttention(MessagePassing):
         Args:
             query: ``[N_dst, H, D/H]`` target queries.
             embed: Edge embeddings of a slice of slots (:data:`EmbedFn`).
-            key_proj: The ``D -> D`` key projection.
-            value_proj: The ``D -> D`` value projection.
+            key_proj: The ``D -> D`` key projection (with bias, as in HiVT).
+            value_proj: The ``D -> D`` value projection (with bias).
             center: ``[N_dst, D]`` normalised target features (the gate's input).
             blocks: The edges grouped by target (:class:`TargetBlocks`).
             num_src: Number of source nodes.
             tap_mask: ``[N_dst]`` bool rows of the aggregate that count.
         """
         heads, head_dim, dim = self.num_heads, self.head_dim, self.embed_dim
+        if key_proj.bias is None or value_proj.bias is None:
+            raise ValueError("blocked attention expects key and value projections with biases")
         query = query * (1.0 / math.sqrt(head_dim))
         # score = n . (W_k^T q) + q . b_k per head: [N_dst, H, D] and [N_dst, H]
         key_query = torch.einsum("nhd,hdk->nhk", query, key_proj.weight.view(heads, head_dim, dim))
@@ -305,10 +301,29 @@ class GatedAttention(MessagePassing):
             scores.append(score.view(-1, heads))
             embeds.append(emb)
         score = scores[0] if len(scores) == 1 else torch.cat(scores)
+        score = score.masked_fill(~blocks.valid.unsqueeze(-1), float("-inf"))
+        return self._attend(
+            blocks.edge_index, score, embeds, parts, blocks, value_proj, center, tap_mask, num_src
+        )
+
+    def _attend(
+        self,
+        edge_index: Tensor,
+        score: Tensor,
+        values: list[Tensor],
+        parts: list[slice],
+        blocks: TargetBlocks | None,
+        value_proj: nn.Linear | None,
+        center: Tensor,
+        tap_mask: Tensor | None,
+        num_src: int,
+    ) -> Tensor:
+        """Softmax, aggregation and gated update by :meth:`propagate`, then the output
+        projection: ``[N_dst, D]`` (``blocks`` None: per edge)."""
         out = self.propagate(
-            blocks.edge_index,
-            score=score.masked_fill(~blocks.valid.unsqueeze(-1), float("-inf")),
-            values=embeds,
+            edge_index,
+            score=score,
+            values=values,
             parts=parts,
             blocks=blocks,
             value_proj=value_proj,
@@ -349,7 +364,9 @@ class GatedAttention(MessagePassing):
         parts ``parts`` and ``value_proj`` is applied to their weighted sums.
         """
         size = int(dim_size) if dim_size is not None else int(index.max()) + 1
-        if blocks is not None and value_proj is not None:
+        if blocks is not None:
+            if value_proj is None:
+                raise ValueError("blocked aggregation needs the value projection")
             return self._aggregate_blocks(inputs, index, values, parts, size, blocks, value_proj)
         out = inputs.new_zeros(size, self.embed_dim)  # rows: index_add / its backward copy rows
         alphas = inputs.split([part.stop - part.start for part in parts])

@@ -72,7 +72,7 @@ def target_blocks(edge_index: Tensor, num_targets: int, size: int) -> TargetBloc
     device = edge_index.device
     dst = edge_index[1]
     if dst.numel():
-        low, high = int(dst.min()), int(dst.max())
+        low, high = torch.stack(torch.aminmax(dst)).tolist()  # one read of the device
         if low < 0 or high >= num_targets:
             raise ValueError(f"edge targets must lie in [0, {num_targets}), got [{low}, {high}]")
     order = torch.argsort(dst, stable=True)

@@ -192,6 +192,16 @@ def test_match_teacher_modes_uses_valid_steps_and_keeps_index_without_any() -> N
     assert found.tolist() == [[1, 0], [0, 1]]
 
 
+@pytest.mark.parametrize("modes", [4, 8])  # exact and greedy
+def test_match_teacher_modes_without_agents_and_bad_valid(modes: int) -> None:
+    empty = torch.zeros(0, modes, 3, 2)
+    found = match_teacher_modes(empty, empty, torch.zeros(0, 3, dtype=torch.bool))
+    assert found.shape == (0, modes) and found.dtype == torch.long
+    loc = torch.zeros(2, modes, 3, 2)
+    with pytest.raises(ValueError, match="valid has shape"):
+        match_teacher_modes(loc, loc, torch.ones(2, 4, dtype=torch.bool))
+
+
 def test_unknown_mode_matching_is_refused() -> None:
     with pytest.raises(ValueError, match="mode_matching"):
         OutputDistillation(hidden_dim=2, future_steps=1, mode_matching="endpoint")
@@ -235,7 +245,7 @@ def test_output_distillation_errors() -> None:
     kd = OutputDistillation(hidden_dim=3, future_steps=2)
     teacher = _outputs(2, 3, 2, 1.0, 1.0, torch.zeros(2, 3))
     student = _outputs(2, 2, 2, 0.0, 1.0, torch.zeros(2, 2))
-    with pytest.raises(ValueError, match="output KD pairs mode i with mode i"):
+    with pytest.raises(ValueError, match="output KD needs the same agents, modes and steps"):
         kd(student, teacher, torch.randn(2, 2, 3), torch.ones(2, 2, dtype=torch.bool))
 
 

@@ -51,3 +51,8 @@ def test_distill_any_backbone(
     assert {k: v.shape for k, v in ckpt["model"].items()} == {k: v.shape for k, v in plain.items()}
     log = [json.loads(x) for x in (tmp_path / "s" / "log.jsonl").read_text().splitlines()]
     assert len(log) == 1 and log[0]["train/loss"] == record["train/loss"]
+
+
+def test_unknown_mode_matching_is_refused_when_the_options_are_made() -> None:
+    with pytest.raises(ValueError, match="mode_matching must be one of"):
+        DistillOptions(teacher="t.pt", output_kd=False, mode_matching="endpoint")

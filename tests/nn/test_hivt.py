@@ -279,6 +279,38 @@ def test_blocked_agent_map_attention_equals_the_per_edge_one(map_source: str) ->
         assert torch.allclose(a, b, atol=1e-5)
 
 
+def test_blocked_agent_map_attention_gradients_and_training_mode() -> None:
+    import dataclasses
+
+    from fokd_pyg.nn.hivt.inputs import prepare_inputs
+
+    batch = Batch.from_data_list([build_graph(_scene(s, n=5, lanes=30)) for s in (5, 6)])
+    model = _model(dropout=0.0)
+    args = (model.map_source, model.historical_steps, model.local_radius, model._category_sizes)
+    inputs = prepare_inputs(batch, *args)
+    params = [p for p in model.parameters()]
+
+    def grads(inp: object) -> list[Tensor | None]:
+        loc, scale, pi = model.network(inp)  # type: ignore[arg-type]
+        loss = loc.square().mean() + scale.mean() + pi.square().mean()
+        return list(torch.autograd.grad(loss, params, allow_unused=True))
+
+    blocked, per_edge = grads(inputs), grads(dataclasses.replace(inputs, map_blocks=None))
+    for (name, _), a, b in zip(model.named_parameters(), blocked, per_edge, strict=True):
+        if name.endswith("lin_k.bias"):  # the softmax removes q . b_k: zero up to rounding
+            continue
+        assert a is not None and b is not None, name
+        assert torch.allclose(a, b, rtol=1e-4, atol=1e-6), name
+    # Training mode with dropout: finite outputs and gradients through the blocked layer.
+    train = _model(dropout=0.5).train()
+    out = train.network(inputs)
+    out[0].square().mean().backward()
+    al = train.local_encoder.al_encoder
+    assert all(torch.isfinite(t).all() for t in out)
+    assert torch.isfinite(al.lane_embed.aggr_embed[2].weight.grad).all()
+    assert al.lin_v.weight.grad.abs().sum() > 0
+
+
 def _rigid(graph: SceneGraph, angle: float, shift: tuple[float, float]) -> SceneGraph:
     """The same scene, rotated by ``angle`` and shifted, in the scene frame."""
     out = graph.clone()

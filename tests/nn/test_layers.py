@@ -155,25 +155,38 @@ def test_blocked_attention_gradients_match_the_per_edge_path() -> None:
         assert torch.allclose(a, b, atol=1e-10), name
 
 
-def test_blocked_attention_gradcheck() -> None:
-    torch.manual_seed(5)
-    layer = _Layer(8, 2).double().eval()
-    x_src, x_dst, edge_index, edge = _graph(torch.float64)
-    x_src, x_dst, edge = x_src[:, :8], x_dst[:, :8], edge[:, :8]
-    inputs = tuple(t.clone().requires_grad_(True) for t in (x_src, x_dst, edge))
-    assert torch.autograd.gradcheck(
-        lambda a, b, e: layer(a, b, edge_index, e, block_size=2), inputs, eps=1e-6, atol=1e-5
+def test_blocked_weights_are_zero_on_padding_slots_with_dropout() -> None:
+    layer = GatedAttention(16, 4, dropout=0.5).train()
+    _, _, edge_index, _ = _graph(torch.float64)
+    blocks = target_blocks(edge_index, 4, 2)  # degrees 3, 2, 2, 0 -> one padding slot
+    score = torch.randn(blocks.edge.numel(), 4).masked_fill(
+        ~blocks.valid.unsqueeze(-1), float("-inf")
     )
+    torch.manual_seed(0)
+    alpha = layer.message(score, blocks.edge_index[1], None, 4, blocks)
+    assert int((~blocks.valid).sum()) == 1
+    assert torch.isfinite(alpha).all() and torch.all(alpha[~blocks.valid] == 0)
+    assert set(alpha[blocks.valid].flatten().tolist()) - {0.0}  # dropout keeps some
 
 
-def test_fused_attention_gradcheck() -> None:
+def test_blocked_attention_needs_biased_projections() -> None:
+    layer = _Layer(16, 4).double()
+    layer.lin_k = torch.nn.Linear(16, 16, bias=False).double()
+    x_src, x_dst, edge_index, edge = _graph(torch.float64)
+    with pytest.raises(ValueError, match="with biases"):
+        layer(x_src, x_dst, edge_index, edge, block_size=2)
+
+
+@pytest.mark.parametrize("block_size", [None, 2])
+def test_attention_gradcheck(block_size: int | None) -> None:
+    """Per-edge (``None``) and blocked attention against finite differences."""
     torch.manual_seed(1)
     layer = _Layer(8, 2).double().eval()
     x_src, x_dst, edge_index, edge = _graph(torch.float64)
     x_src, x_dst, edge = x_src[:, :8], x_dst[:, :8], edge[:, :8]
     inputs = tuple(t.clone().requires_grad_(True) for t in (x_src, x_dst, edge))
     assert torch.autograd.gradcheck(
-        lambda a, b, e: layer(a, b, edge_index, e), inputs, eps=1e-6, atol=1e-5
+        lambda a, b, e: layer(a, b, edge_index, e, block_size), inputs, eps=1e-6, atol=1e-5
     )
 
 
