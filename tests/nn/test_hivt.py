@@ -245,7 +245,7 @@ def test_batch_equals_scenes_one_by_one() -> None:
 
 
 def test_edge_chunking_does_not_change_outputs() -> None:
-    from fokd_pyg.nn.layers import GatedAttention
+    from fokd_pyg.nn.gated_attention import GatedAttention
 
     graph = build_graph(_scene(2))
     model = _model()

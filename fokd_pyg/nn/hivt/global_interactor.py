@@ -6,9 +6,10 @@ import torch
 from torch import Tensor, nn
 
 from fokd_pyg.nn.frames import rotate_into
+from fokd_pyg.nn.gated_attention import GatedAttention
 from fokd_pyg.nn.hivt.embedding import MultipleInputEmbedding
 from fokd_pyg.nn.hivt.inputs import HiVTInputs
-from fokd_pyg.nn.layers import GatedAttention, init_weights
+from fokd_pyg.nn.layers import init_weights
 from fokd_pyg.nn.taps import Tap
 
 __all__ = ["GlobalInteractor", "GlobalInteractorLayer"]

@@ -12,10 +12,11 @@ import torch
 from torch import Tensor, nn
 
 from fokd_pyg.nn.frames import rotate_into
+from fokd_pyg.nn.gated_attention import GatedAttention
 from fokd_pyg.nn.hivt.embedding import MultipleInputEmbedding, SingleInputEmbedding
 from fokd_pyg.nn.hivt.inputs import HiVTInputs
 from fokd_pyg.nn.hivt.temporal_encoder import TemporalEncoder
-from fokd_pyg.nn.layers import GatedAttention, init_weights
+from fokd_pyg.nn.layers import init_weights
 from fokd_pyg.nn.taps import Tap
 from fokd_pyg.nn.target_blocks import TargetBlocks
 

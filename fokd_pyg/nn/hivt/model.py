@@ -10,11 +10,11 @@ import torch.fx.experimental._config as fx_config
 from torch import Tensor, nn
 from torch_geometric.data import HeteroData
 
+from fokd_pyg.nn.gated_attention import GatedAttention
 from fokd_pyg.nn.hivt.decoder import MLPDecoder
 from fokd_pyg.nn.hivt.global_interactor import GlobalInteractor
 from fokd_pyg.nn.hivt.inputs import HiVTInputs, prepare_inputs
 from fokd_pyg.nn.hivt.local_encoder import MAP_CATEGORIES, LocalEncoder
-from fokd_pyg.nn.layers import GatedAttention
 
 #: ``edge_chunk`` of a compiled network: every edge set in one piece.
 UNCHUNKED = 2**62
@@ -65,11 +65,11 @@ class HiVT(nn.Module):
     layer runs once over all ``T_obs * N`` agent-step nodes with one edge set for all
     steps (no loop over steps); all agent-pair edges come from one vectorised all-pairs
     set per scene, built once per forward; the attention layers are
-    :class:`~fokd_pyg.nn.layers.GatedAttention` message-passing layers (queries per node,
+    :class:`~fokd_pyg.nn.gated_attention.GatedAttention` message-passing layers (queries per node,
     keys / values / scores per edge chunk, PyG softmax, scatter aggregation); the
     agent-map layer, with some 300 map nodes per agent, groups its edges by agent in
     blocks of 16 and moves the key and value projections onto the agents
-    (:meth:`~fokd_pyg.nn.layers.GatedAttention.blocked_attention_block`: batched matmuls
+    (:meth:`~fokd_pyg.nn.gated_attention.GatedAttention.blocked_attention_block`: batched matmuls
     per block, a softmax reduced per block; the agent-agent layer, with about ten
     neighbours per agent-step, ran 1.2x slower that way and stays per edge); the last
     temporal layer evaluates only the CLS query; the categorical map embeddings are
@@ -184,7 +184,7 @@ class HiVT(nn.Module):
         threads, once more when a scene first brings a new shape case, such as an
         empty edge set), then the graph runs without Python overhead. Outputs equal the
         eager ones to float rounding. The per-edge pipelines stop working in chunks of
-        :attr:`~fokd_pyg.nn.layers.GatedAttention.edge_chunk` edges (a chunk count is a
+        :attr:`~fokd_pyg.nn.gated_attention.GatedAttention.edge_chunk` edges (a chunk count is a
         branch, and each branch a recompilation). Attaching a
         :class:`~fokd_pyg.nn.taps.TapRecorder` to a compiled model recompiles it.
         """
