@@ -5,11 +5,14 @@ For each seed it trains a map-based teacher, a mapless baseline and a FOKD stude
 evaluates all three on the validation source (focal agents, K = 6) and reports, per
 metric, ``gap closed = (mapless - FOKD) / (mapless - teacher)`` on the seed means.
 ``--ablations`` adds FOKD variants (feature KD only, output KD only, without variational
-reweighting, without decay). Results: ``benchmarks/results/distill_efficacy_<tag>.json``.
+reweighting, without decay); ``--variants "FOKD,no KD"`` picks students by name (``no
+KD``: ``L_pred`` alone, the control of ``--init-from-teacher``). Results:
+``benchmarks/results/distill_efficacy_<tag>.json``.
 Run folders are reused: finished runs are not trained again, interrupted ones resume.
 With ``--lambda-fd`` / ``--lambda-od`` (or ``--no-mode-kd``: output KD without the mode
 cross-entropy; ``--mode-matching trajectory``: modes paired by distance;
-``--num-samples S``: teacher samples per mode and step) the students
+``--num-samples S``: teacher samples per mode and step; ``--init-from-teacher``: students
+start from the teacher's shared weights) the students
 get folders and a results file of their own (``..._lambda_od-5-0-1-10.json``,
 ``..._no-mode-kd.json``, ``..._mode_matching-trajectory.json``,
 ``..._num_samples-8.json``) beside those of the backbone's settings, and the teacher and
@@ -45,6 +48,7 @@ from fokd_pyg.distill.output import MODE_MATCHINGS
 from fokd_pyg.evaluate import format_metrics
 from fokd_pyg.experiment import (
     ABLATIONS,
+    VARIANTS,
     compare,
     gap_closed,
     teacher_config,
@@ -86,9 +90,19 @@ def main() -> None:
         "--num-samples", type=int, default=1, help="teacher samples per mode and step"
     )
     parser.add_argument(
+        "--init-from-teacher",
+        action="store_true",
+        help="students start from the teacher's shared weights (not the paper's method)",
+    )
+    parser.add_argument(
         "--model-kwargs", default="{}", help="backbone arguments as JSON, e.g. '{\"dropout\": 0}'"
     )
     parser.add_argument("--ablations", action="store_true")
+    parser.add_argument(
+        "--variants",
+        default=None,
+        help=f"comma-separated student variants instead, of: {', '.join(VARIANTS)}",
+    )
     parser.add_argument("--live-teacher", action="store_true", help="no teacher cache")
     parser.add_argument("--device", default="cpu", choices=["cpu", "cuda"])
     parser.add_argument("--threads", type=int, default=None)
@@ -101,6 +115,13 @@ def main() -> None:
     parser.add_argument("--tag", default=None, help="results file tag")
     parser.add_argument("--quiet", action="store_true")
     args = parser.parse_args()
+    variants = ABLATIONS if args.ablations else None
+    if args.variants:
+        chosen = [v.strip() for v in args.variants.split(",") if v.strip()]
+        unknown = [v for v in chosen if v not in VARIANTS]
+        if unknown:
+            parser.error(f"--variants: unknown {unknown}; choose from {list(VARIANTS)}")
+        variants = {v: VARIANTS[v] for v in chosen}
     tag = args.tag or re.sub(
         r"[^A-Za-z0-9]+", "-", f"{args.backbone}_{args.data.split(':')[0]}"
     ).strip("-")
@@ -114,6 +135,8 @@ def main() -> None:
         options["mode_matching"] = args.mode_matching
     if args.num_samples != 1:
         options["num_samples"] = args.num_samples
+    if args.init_from_teacher:
+        options["init_from_teacher"] = True
     start = time.perf_counter()
     seeds = [int(s) for s in args.seeds.split(",") if s]
     bases = {
@@ -144,7 +167,7 @@ def main() -> None:
             bases[seed],
             args.val_data,
             roots[seed],
-            ABLATIONS if args.ablations else None,
+            variants,
             options,
             args.val_limit,
             log=lambda text, s=seed: print(f"[seed {s}] {text}", flush=True),
@@ -197,6 +220,8 @@ def main() -> None:
     # other distillation weights: the same run folder (teacher and mapless reused), its
     # own results file
     suffix = weights_tag(options) + teacher_tag(bases[seeds[0]], args.teacher_epochs)
+    if variants is not None and variants is not ABLATIONS and list(variants) != ["FOKD"]:
+        suffix += "_" + re.sub(r"[^A-Za-z0-9]+", "-", "_".join(variants)).strip("-")
     out = RESULTS / f"distill_efficacy_{tag}{suffix}.json"
     tmp = out.with_suffix(".tmp")
     tmp.write_text(json.dumps(result, indent=2))

@@ -103,6 +103,7 @@ def _distill(args: argparse.Namespace) -> int:
         tau=args.tau,
         mode_kd=not args.no_mode_kd,
         mode_matching=args.mode_matching,
+        init_from_teacher=args.init_from_teacher,
     )
     distill(config, options, resume=args.resume)
     return 0
@@ -210,6 +211,11 @@ def _add_train(sub: argparse._SubParsersAction) -> None:
     )
     dst.add_argument("--num-samples", type=int, default=1, help="teacher samples for KD")
     dst.add_argument("--cache-teacher", action="store_true", help="precompute the teacher")
+    dst.add_argument(
+        "--init-from-teacher",
+        action="store_true",
+        help="start the student from the teacher's weights where name and shape agree",
+    )
     dst.set_defaults(func=_distill)
     ev = sub.add_parser("eval", help="minADE/minFDE/MR/brier-minFDE of checkpoints")
     ev.add_argument("--ckpt", action="append", required=True, help="checkpoint (repeatable)")

@@ -22,6 +22,7 @@ from fokd_pyg.train import TrainConfig, load_dataset, load_trained, train
 
 __all__ = [
     "ABLATIONS",
+    "VARIANTS",
     "RUN_DEFINING_FIELDS",
     "compare",
     "gap_closed",
@@ -39,6 +40,14 @@ ABLATIONS: dict[str, dict[str, Any]] = {
     "FOKD output-only": {"feature_kd": False},
     "FOKD no-VR": {"variational": False},
     "FOKD no-decay": {"decay": False},
+}
+
+#: Further student variants for ``distill_efficacy.py --variants``: ``no KD`` trains on
+#: ``L_pred`` alone, the control of ``--init-from-teacher`` (what the teacher's weights
+#: give without any distillation loss).
+VARIANTS: dict[str, dict[str, Any]] = {
+    **ABLATIONS,
+    "no KD": {"feature_kd": False, "output_kd": False},
 }
 
 
@@ -66,13 +75,15 @@ _TAGGED_OPTIONS = {
     "tau": 0.5,
     "mode_matching": "index",
     "num_samples": 1,
+    "init_from_teacher": False,
 }
 
 
 def weights_tag(distill_options: dict[str, Any] | None) -> str:
     """``"_lambda_od-5-0-1-10"`` for distillation settings other than the backbone's
     (``lambda_fd`` / ``lambda_od`` given, ``mode_kd`` False -> ``"_no-mode-kd"``, ``tau``
-    not 0.5, ``mode_matching`` not ``"index"``, ``num_samples`` not 1), ``""`` for none:
+    not 0.5, ``mode_matching`` not ``"index"``, ``num_samples`` not 1, ``init_from_teacher``
+    -> ``"_init-from-teacher"``), ``""`` for none:
     names the folders and results of students distilled with them."""
     options = distill_options or {}
     parts = []
@@ -80,7 +91,12 @@ def weights_tag(distill_options: dict[str, Any] | None) -> str:
         value = options.get(key, default)
         if value == default:
             continue
-        parts.append("_no-mode-kd" if key == "mode_kd" else f"_{key}-{value}")
+        if key == "mode_kd":
+            parts.append("_no-mode-kd")
+        elif key == "init_from_teacher":
+            parts.append("_init-from-teacher")
+        else:
+            parts.append(f"_{key}-{value}")
     return re.sub(r"[^\w-]+", "-", "".join(parts))
 
 

@@ -52,6 +52,10 @@ def test_weights_tag_names_only_settings_other_than_the_defaults() -> None:
     assert weights_tag({"mode_matching": "trajectory"}) == "_mode_matching-trajectory"
     assert weights_tag({"mode_matching": "index", "num_samples": 1}) == ""
     assert weights_tag({"num_samples": 8}) == "_num_samples-8"
+    assert weights_tag({"init_from_teacher": False}) == ""
+    assert weights_tag({"num_samples": 8, "init_from_teacher": True}) == (
+        "_num_samples-8_init-from-teacher"
+    )
 
 
 def _interrupt_after_first_epoch(ckpt: Path) -> None:

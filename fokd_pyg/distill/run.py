@@ -32,6 +32,7 @@ from fokd_pyg.distill.teacher_cache import (
     file_digest,
     teacher_outputs_from_batch,
 )
+from fokd_pyg.distill.teacher_init import init_from_teacher
 from fokd_pyg.train import TrainConfig, build_model, load_trained, train, trained_config
 
 __all__ = ["DistillObjective", "DistillOptions", "distill", "distilled_run_config"]
@@ -58,6 +59,9 @@ class DistillOptions:
         mode_kd: False drops the mode cross-entropy from output KD (ablation).
         mode_matching: Output KD's mode pairing, ``"index"`` (the method) or
             ``"trajectory"`` (nearest teacher mode, one-to-one).
+        init_from_teacher: Start the student from the teacher's weights wherever name
+            and shape agree (:func:`~fokd_pyg.distill.teacher_init.init_from_teacher`;
+            not the paper's method, which starts from scratch).
     """
 
     teacher: str
@@ -73,6 +77,7 @@ class DistillOptions:
     tau: float = 0.5
     mode_kd: bool = True
     mode_matching: str = "index"
+    init_from_teacher: bool = False
 
     def __post_init__(self) -> None:
         if self.mode_matching not in MODE_MATCHINGS:
@@ -174,7 +179,15 @@ def distill(config: TrainConfig, options: DistillOptions, resume: bool = False) 
     fd, od = _schedules(options, teacher)
 
     def factory(cfg: TrainConfig, train_set: Any) -> nn.Module:
-        student = build_model(cfg)
+        student = build_model(cfg).to(config.device)
+        if options.init_from_teacher:
+            done = init_from_teacher(student, teacher)
+            if cfg.progress:
+                print(
+                    f"student initialised from the teacher: {len(done.copied)} tensors, "
+                    f"{done.copied_numel:,} of {done.student_numel:,} values; fresh: "
+                    f"{', '.join(done.fresh) or 'none'}"
+                )
         taps = options.taps or list(getattr(teacher, "distill_taps", DEFAULT_FEATURE_TAPS))
         example = next(iter(DataLoader(train_set, batch_size=min(4, len(train_set)))))
         distiller = Distiller.from_example(

@@ -7,9 +7,11 @@ from collections.abc import Callable
 from pathlib import Path
 
 import pytest
+import torch
 
 from fokd_pyg.checkpoint import load_checkpoint
 from fokd_pyg.distill.run import DistillOptions, distill
+from fokd_pyg.experiment import VARIANTS
 from fokd_pyg.nn.registry import build_backbone
 from fokd_pyg.train import TrainConfig, train
 
@@ -51,6 +53,63 @@ def test_distill_any_backbone(
     assert {k: v.shape for k, v in ckpt["model"].items()} == {k: v.shape for k, v in plain.items()}
     log = [json.loads(x) for x in (tmp_path / "s" / "log.jsonl").read_text().splitlines()]
     assert len(log) == 1 and log[0]["train/loss"] == record["train/loss"]
+
+
+def test_a_student_started_from_its_teacher_records_it_and_trains_from_there(
+    tmp_path: Path, scene_folder: Callable[..., str]
+) -> None:
+    data = scene_folder(tmp_path / "scenes", 6, agents=3)
+    kwargs = {"embed_dim": 16}
+    base = TrainConfig(
+        backbone="vectornet",
+        data=data,
+        epochs=1,
+        batch_size=3,
+        cache_dir=str(tmp_path / "cache"),
+        progress=False,
+        model_kwargs=kwargs,
+        lr=0.0,  # the student must end exactly where it started
+    )
+    train(TrainConfig(**{**base.__dict__, "input": "map", "out": str(tmp_path / "t")}))
+    teacher = load_checkpoint(tmp_path / "t" / "last.pt")["model"]
+    for init, out in ((True, "s_init"), (False, "s_scratch")):
+        options = DistillOptions(teacher=str(tmp_path / "t" / "last.pt"), init_from_teacher=init)
+        distill(TrainConfig(**{**base.__dict__, "out": str(tmp_path / out)}), options)
+        ckpt = load_checkpoint(tmp_path / out / "last.pt")
+        assert ckpt["config"]["distill"]["init_from_teacher"] is init
+        student = ckpt["model"]
+        key = "decoder.context.0.weight"
+        assert torch.equal(student[key], teacher[key]) is init
+        # the student's own second branch is never the teacher's
+        own, theirs = "global_graph.lin_k_agent_map.weight", "global_graph.lin_k.weight"
+        assert not torch.equal(student[own], teacher[theirs])
+
+
+def test_without_either_kd_term_the_student_trains_on_its_prediction_loss_alone(
+    tmp_path: Path, scene_folder: Callable[..., str]
+) -> None:
+    """The ``no KD`` control of ``--init-from-teacher`` (experiment.VARIANTS)."""
+    data = scene_folder(tmp_path / "scenes", 6, agents=3)
+    base = TrainConfig(
+        backbone="vectornet",
+        data=data,
+        epochs=1,
+        batch_size=3,
+        cache_dir=str(tmp_path / "cache"),
+        progress=False,
+        model_kwargs={"embed_dim": 16},
+    )
+    train(TrainConfig(**{**base.__dict__, "input": "map", "out": str(tmp_path / "t")}))
+    options = DistillOptions(
+        teacher=str(tmp_path / "t" / "last.pt"),
+        cache_teacher=True,
+        init_from_teacher=True,
+        **VARIANTS["no KD"],
+    )
+    record = distill(TrainConfig(**{**base.__dict__, "out": str(tmp_path / "s")}), options)
+    assert record["train/fkd"] == 0 and record["train/okd"] == 0
+    assert record["train/loss"] == pytest.approx(record["train/pred"])
+    assert not any(k.startswith(("train/fkd/", "train/okd/")) for k in record)
 
 
 def test_unknown_mode_matching_is_refused_when_the_options_are_made() -> None:
