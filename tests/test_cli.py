@@ -48,13 +48,13 @@ def test_train_distill_eval_and_plot_predictions(
     student = tmp_path / "fokd"
     args = ["distill", *common, "--teacher", str(teacher / "last.pt"), "--out", str(student)]
     flags = ["--cache-teacher", "--no-variational", "--no-mode-kd", "--tau", "0.7"]
-    flags += ["--mode-matching", "trajectory"]
+    flags += ["--mode-matching", "trajectory", "--init-from-teacher"]
     assert main([*args, *flags, "--lambda-fd", "2,0.5@1"]) == 0
     ckpt = load_checkpoint(student / "last.pt")
     assert ckpt["config"]["input"] == "mapless"
     saved = ckpt["config"]["distill"]
     assert (saved["variational"], saved["mode_kd"], saved["tau"]) == (False, False, 0.7)
-    assert saved["mode_matching"] == "trajectory"
+    assert saved["mode_matching"] == "trajectory" and saved["init_from_teacher"] is True
     # the exported student is exactly a mapless network: same keys and shapes
     plain = build_backbone("track-mlp", "mapless", embed_dim=32).state_dict()
     assert {k: v.shape for k, v in ckpt["model"].items()} == {k: v.shape for k, v in plain.items()}

@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 import pytest
 import torch
@@ -14,6 +15,24 @@ from fokd_pyg.distill.run import DistillOptions, distill
 from fokd_pyg.experiment import VARIANTS
 from fokd_pyg.nn.registry import build_backbone
 from fokd_pyg.train import TrainConfig, train
+
+
+def _train_teacher(
+    tmp_path: Path, scene_folder: Callable[..., str], backbone: str, kwargs: dict, **config: Any
+) -> TrainConfig:
+    """Train a one-epoch map-based teacher into ``tmp_path/t``; the config it shares."""
+    base = TrainConfig(
+        backbone=backbone,
+        data=scene_folder(tmp_path / "scenes", 6, agents=3),
+        epochs=1,
+        batch_size=3,
+        cache_dir=str(tmp_path / "cache"),
+        progress=False,
+        model_kwargs=kwargs,
+        **config,
+    )
+    train(TrainConfig(**{**base.__dict__, "input": "map", "out": str(tmp_path / "t")}))
+    return base
 
 
 @pytest.mark.parametrize(
@@ -30,17 +49,7 @@ def test_distill_any_backbone(
     kwargs: dict,
     lambdas: tuple[float, float],
 ) -> None:
-    data = scene_folder(tmp_path / "scenes", 6, agents=3)
-    base = TrainConfig(
-        backbone=backbone,
-        data=data,
-        epochs=1,
-        batch_size=3,
-        cache_dir=str(tmp_path / "cache"),
-        progress=False,
-        model_kwargs=kwargs,
-    )
-    train(TrainConfig(**{**base.__dict__, "input": "map", "out": str(tmp_path / "t")}))
+    base = _train_teacher(tmp_path, scene_folder, backbone, kwargs)
     options = DistillOptions(teacher=str(tmp_path / "t" / "last.pt"), cache_teacher=True)
     record = distill(TrainConfig(**{**base.__dict__, "out": str(tmp_path / "s")}), options)
     assert (record["train/lambda_fd"], record["train/lambda_od"]) == lambdas
@@ -58,19 +67,8 @@ def test_distill_any_backbone(
 def test_a_student_started_from_its_teacher_records_it_and_trains_from_there(
     tmp_path: Path, scene_folder: Callable[..., str]
 ) -> None:
-    data = scene_folder(tmp_path / "scenes", 6, agents=3)
-    kwargs = {"embed_dim": 16}
-    base = TrainConfig(
-        backbone="vectornet",
-        data=data,
-        epochs=1,
-        batch_size=3,
-        cache_dir=str(tmp_path / "cache"),
-        progress=False,
-        model_kwargs=kwargs,
-        lr=0.0,  # the student must end exactly where it started
-    )
-    train(TrainConfig(**{**base.__dict__, "input": "map", "out": str(tmp_path / "t")}))
+    # lr 0: the student must end exactly where it started
+    base = _train_teacher(tmp_path, scene_folder, "vectornet", {"embed_dim": 16}, lr=0.0)
     teacher = load_checkpoint(tmp_path / "t" / "last.pt")["model"]
     for init, out in ((True, "s_init"), (False, "s_scratch")):
         options = DistillOptions(teacher=str(tmp_path / "t" / "last.pt"), init_from_teacher=init)
@@ -89,17 +87,7 @@ def test_without_either_kd_term_the_student_trains_on_its_prediction_loss_alone(
     tmp_path: Path, scene_folder: Callable[..., str]
 ) -> None:
     """The ``no KD`` control of ``--init-from-teacher`` (experiment.VARIANTS)."""
-    data = scene_folder(tmp_path / "scenes", 6, agents=3)
-    base = TrainConfig(
-        backbone="vectornet",
-        data=data,
-        epochs=1,
-        batch_size=3,
-        cache_dir=str(tmp_path / "cache"),
-        progress=False,
-        model_kwargs={"embed_dim": 16},
-    )
-    train(TrainConfig(**{**base.__dict__, "input": "map", "out": str(tmp_path / "t")}))
+    base = _train_teacher(tmp_path, scene_folder, "vectornet", {"embed_dim": 16})
     options = DistillOptions(
         teacher=str(tmp_path / "t" / "last.pt"),
         cache_teacher=True,
