@@ -74,6 +74,7 @@ def _config_from_args(args: argparse.Namespace) -> Any:
         threads=args.threads,
         progress=not args.quiet,
         model_kwargs=json.loads(args.model_kwargs),
+        init_from=str(args.init_from) if getattr(args, "init_from", None) else None,
     )
 
 
@@ -181,6 +182,12 @@ def _add_train(sub: argparse._SubParsersAction) -> None:
     train = sub.add_parser("train", help="train a backbone (map-based or mapless)")
     _add_train_args(train)
     train.add_argument("--input", choices=["map", "mapless"], default="map")
+    train.add_argument(
+        "--init-from",
+        type=Path,
+        default=None,
+        help="start from this checkpoint's weights where name and shape agree",
+    )
     train.set_defaults(func=_train)
     dst = sub.add_parser("distill", help="train a mapless student with a map-based teacher")
     _add_train_args(dst)

@@ -106,6 +106,7 @@ _DISTILL_DEFAULTS = {f.name: f.default for f in fields(DistillOptions) if f.defa
 RUN_DEFINING_FIELDS = (
     "backbone", "input", "data", "epochs", "batch_size", "lr", "weight_decay", "num_modes",
     "seed", "limit", "radius", "proxy_stride", "shuffle", "model_kwargs", "distill",
+    "init_from",
 )  # fmt: skip
 
 

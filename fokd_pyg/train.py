@@ -42,6 +42,7 @@ from fokd_pyg.locks import exclusive_lock
 from fokd_pyg.nn.registry import build_backbone
 from fokd_pyg.objective import PredictionObjective, predictor_of
 from fokd_pyg.optim import build_optimizer
+from fokd_pyg.warm_start import warm_start
 
 __all__ = [
     "TrainConfig",
@@ -55,7 +56,12 @@ __all__ = [
 
 @dataclass
 class TrainConfig:
-    """Everything a run depends on (saved in every checkpoint)."""
+    """Everything a run depends on (saved in every checkpoint).
+
+    ``init_from``: a checkpoint whose network starts this (plain, not distilled) run
+    wherever ``state_dict`` key and shape agree (:func:`fokd_pyg.warm_start.warm_start`);
+    None: fresh initialisation.
+    """
 
     backbone: str = "hivt-64"
     input: str = "map"
@@ -80,6 +86,7 @@ class TrainConfig:
     shuffle: bool = True
     model_kwargs: dict[str, Any] = field(default_factory=dict)
     distill: dict[str, Any] | None = None
+    init_from: str | None = None
 
 
 def seed_everything(seed: int) -> None:
@@ -214,7 +221,12 @@ def _train(
         else None
     )
     if objective_factory is None:
-        objective: nn.Module = PredictionObjective(build_model(config))
+        model = build_model(config)
+        if config.init_from:
+            done = warm_start(model, load_trained(config.init_from)[0])
+            if progress:
+                print(f"initialised from {config.init_from}: {done.summary()}")
+        objective: nn.Module = PredictionObjective(model)
     else:
         objective = objective_factory(config, train_set)
     prepare = getattr(objective, "prepare_dataset", None)

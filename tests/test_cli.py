@@ -11,6 +11,7 @@ import torch
 from fokd_pyg.checkpoint import load_checkpoint
 from fokd_pyg.cli import main
 from fokd_pyg.nn.registry import build_backbone
+from fokd_pyg.train import trained_config
 
 FAST = ["--quiet", "--preprocess-workers", "0", "--batch-size", "4", "--epochs", "1"]
 
@@ -45,6 +46,11 @@ def test_train_distill_eval_and_plot_predictions(
     teacher = tmp_path / "teacher"
     assert main(["train", *common, "--input", "map", "--out", str(teacher)]) == 0
     assert main(["train", *common, "--input", "mapless", "--out", str(tmp_path / "base")]) == 0
+    warm = ["--init-from", str(tmp_path / "base" / "last.pt"), "--out", str(tmp_path / "warm")]
+    assert main(["train", *common, "--input", "mapless", *warm]) == 0
+    assert trained_config(tmp_path / "warm" / "last.pt").init_from == str(
+        tmp_path / "base" / "last.pt"
+    )
     student = tmp_path / "fokd"
     args = ["distill", *common, "--teacher", str(teacher / "last.pt"), "--out", str(student)]
     flags = ["--cache-teacher", "--no-variational", "--no-mode-kd", "--tau", "0.7"]

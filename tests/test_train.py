@@ -94,6 +94,26 @@ def test_resume_without_checkpoint_names_the_file(
         train(config(tmp_path, data), resume=True)
 
 
+def test_init_from_starts_a_run_from_a_checkpoint(
+    tmp_path: Path, scene_folder: SceneFolder
+) -> None:
+    data = scene_folder(tmp_path / "scenes", 8)
+    first = config(tmp_path, data, input="mapless", epochs=1, out=str(tmp_path / "first"))
+    train(first)
+    source = load_checkpoint(tmp_path / "first" / "last.pt")["model"]
+    # lr 0: a warm-started run ends exactly where it started, a fresh one does not
+    for init, out in ((str(tmp_path / "first" / "last.pt"), "warm"), (None, "cold")):
+        run = config(
+            tmp_path, data, input="mapless", epochs=1, lr=0.0, out=str(tmp_path / out), seed=1
+        )
+        run.init_from = init
+        train(run)
+        ckpt = load_checkpoint(tmp_path / out / "last.pt")
+        assert ckpt["config"]["init_from"] == init
+        same = all(torch.equal(v, source[k]) for k, v in ckpt["model"].items())
+        assert same is (init is not None)
+
+
 def _cli(args: list[str], env: dict[str, str], launcher: list[str] | None = None) -> None:
     cmd = [*(launcher or [sys.executable, "-m"]), "fokd_pyg.cli", "train", *args]
     result = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=300)

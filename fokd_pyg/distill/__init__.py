@@ -5,7 +5,6 @@
 * :mod:`~fokd_pyg.distill.schedule`: epoch schedules of ``lambda_fd`` / ``lambda_od``;
 * :mod:`~fokd_pyg.distill.distiller`: the :class:`Distiller` tying them to two models;
 * :mod:`~fokd_pyg.distill.teacher_cache`: the teacher's taps and outputs computed once;
-* :mod:`~fokd_pyg.distill.teacher_init`: start the student from the teacher's shared weights;
 * :mod:`~fokd_pyg.distill.run`: ``fokd distill`` (teacher checkpoint -> trained student).
 """
 
@@ -22,7 +21,6 @@ from fokd_pyg.distill.schedule import (
     parse_schedule,
     vectornet_defaults,
 )
-from fokd_pyg.distill.teacher_init import TeacherInit, init_from_teacher
 
 __all__ = [
     "AdjustedScaleHead",
@@ -34,11 +32,9 @@ __all__ = [
     "Projector",
     "Schedule",
     "StepDecay",
-    "TeacherInit",
     "TeacherOutputs",
     "VarianceHead",
     "hivt_defaults",
-    "init_from_teacher",
     "parse_schedule",
     "vectornet_defaults",
 ]

@@ -32,8 +32,8 @@ from fokd_pyg.distill.teacher_cache import (
     file_digest,
     teacher_outputs_from_batch,
 )
-from fokd_pyg.distill.teacher_init import init_from_teacher
 from fokd_pyg.train import TrainConfig, build_model, load_trained, train, trained_config
+from fokd_pyg.warm_start import warm_start
 
 __all__ = ["DistillObjective", "DistillOptions", "distill", "distilled_run_config"]
 
@@ -60,7 +60,7 @@ class DistillOptions:
         mode_matching: Output KD's mode pairing, ``"index"`` (the method) or
             ``"trajectory"`` (nearest teacher mode, one-to-one).
         init_from_teacher: Start the student from the teacher's weights wherever name
-            and shape agree (:func:`~fokd_pyg.distill.teacher_init.init_from_teacher`;
+            and shape agree (:func:`~fokd_pyg.warm_start.warm_start`;
             not the paper's method, which starts from scratch).
     """
 
@@ -174,6 +174,11 @@ def distilled_run_config(
 
 def distill(config: TrainConfig, options: DistillOptions, resume: bool = False) -> dict[str, Any]:
     """Distil the teacher of ``options`` into a mapless student trained by ``config``."""
+    if config.init_from:
+        raise ValueError(
+            f"distill: init_from={config.init_from!r} is for plain training; a student "
+            "starts from its teacher with init_from_teacher (fokd distill --init-from-teacher)"
+        )
     teacher, teacher_config = load_trained(options.teacher, config.device)
     config = distilled_run_config(config, options, teacher_config)
     fd, od = _schedules(options, teacher)
@@ -181,13 +186,9 @@ def distill(config: TrainConfig, options: DistillOptions, resume: bool = False) 
     def factory(cfg: TrainConfig, train_set: Any) -> nn.Module:
         student = build_model(cfg).to(config.device)
         if options.init_from_teacher:
-            done = init_from_teacher(student, teacher)
+            done = warm_start(student, teacher)
             if cfg.progress:
-                print(
-                    f"student initialised from the teacher: {len(done.copied)} tensors, "
-                    f"{done.copied_numel:,} of {done.student_numel:,} values; fresh: "
-                    f"{', '.join(done.fresh) or 'none'}"
-                )
+                print(f"student initialised from the teacher: {done.summary()}")
         taps = options.taps or list(getattr(teacher, "distill_taps", DEFAULT_FEATURE_TAPS))
         example = next(iter(DataLoader(train_set, batch_size=min(4, len(train_set)))))
         distiller = Distiller.from_example(

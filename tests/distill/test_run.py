@@ -100,6 +100,12 @@ def test_without_either_kd_term_the_student_trains_on_its_prediction_loss_alone(
     assert not any(k.startswith(("train/fkd/", "train/okd/")) for k in record)
 
 
+def test_distill_refuses_init_from_and_points_to_init_from_teacher(tmp_path: Path) -> None:
+    config = TrainConfig(backbone="vectornet", out=str(tmp_path / "s"), init_from="m.pt")
+    with pytest.raises(ValueError, match="init-from-teacher"):
+        distill(config, DistillOptions(teacher=str(tmp_path / "t.pt")))
+
+
 def test_unknown_mode_matching_is_refused_when_the_options_are_made() -> None:
     with pytest.raises(ValueError, match="mode_matching must be one of"):
         DistillOptions(teacher="t.pt", output_kd=False, mode_matching="endpoint")

@@ -1,12 +1,12 @@
-"""Tests for fokd_pyg/distill/teacher_init.py: a student started from its teacher."""
+"""Tests for fokd_pyg/warm_start.py: a network started from another's weights."""
 
 from __future__ import annotations
 
 import pytest
 import torch
 
-from fokd_pyg.distill.teacher_init import init_from_teacher
 from fokd_pyg.nn.registry import build_backbone
+from fokd_pyg.warm_start import warm_start
 
 
 def test_vectornet_student_takes_every_shared_tensor_and_keeps_its_own_branch() -> None:
@@ -14,7 +14,7 @@ def test_vectornet_student_takes_every_shared_tensor_and_keeps_its_own_branch() 
     teacher = build_backbone("vectornet", "map", embed_dim=16)
     student = build_backbone("vectornet", "mapless", embed_dim=16)
     own = {k: v.clone() for k, v in student.state_dict().items()}
-    done = init_from_teacher(student, teacher)
+    done = warm_start(student, teacher)
 
     teacher_sd, student_sd = teacher.state_dict(), student.state_dict()
     assert done.fresh == [k for k in own if k.startswith("global_graph.lin_") and "agent_map" in k]
@@ -25,7 +25,7 @@ def test_vectornet_student_takes_every_shared_tensor_and_keeps_its_own_branch() 
     for key in done.fresh:
         assert torch.equal(student_sd[key], own[key]), key
     assert done.copied_numel == sum(student_sd[k].numel() for k in done.copied)
-    assert done.student_numel == sum(v.numel() for v in own.values())
+    assert done.target_numel == sum(v.numel() for v in own.values())
     # the copy is a copy: training the student leaves the teacher as it was
     before = teacher.decoder.state_dict()
     next(student.decoder.parameters()).data.add_(1.0)
@@ -34,11 +34,11 @@ def test_vectornet_student_takes_every_shared_tensor_and_keeps_its_own_branch() 
 
 def test_shapes_that_disagree_are_left_fresh() -> None:
     teacher = build_backbone("vectornet", "map", embed_dim=16)
-    with pytest.raises(ValueError, match="no parameter of the student"):
-        init_from_teacher(torch.nn.Sequential(torch.nn.Linear(5, 7)), teacher)
+    with pytest.raises(ValueError, match="no parameter of Sequential"):
+        warm_start(torch.nn.Sequential(torch.nn.Linear(5, 7)), teacher)
     wider = torch.nn.Sequential(torch.nn.Linear(3, 4), torch.nn.Linear(4, 2))
     narrow = torch.nn.Sequential(torch.nn.Linear(3, 4), torch.nn.Linear(4, 5))
-    done = init_from_teacher(wider, narrow)
+    done = warm_start(wider, narrow)
     assert done.copied == ["0.weight", "0.bias"] and done.fresh == ["1.weight", "1.bias"]
     assert torch.equal(wider[0].weight, narrow[0].weight)
     assert not torch.equal(wider[1].weight[:2], narrow[1].weight[:2])
