@@ -222,7 +222,7 @@ def _train(
     )
     if objective_factory is None:
         model = build_model(config)
-        if config.init_from:
+        if config.init_from and not resume:  # a resumed run loads its own state
             done = warm_start(model, load_trained(config.init_from)[0])
             if progress:
                 print(f"initialised from {config.init_from}: {done.summary()}")
