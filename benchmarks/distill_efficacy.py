@@ -10,7 +10,8 @@ KD``: ``L_pred`` alone, the control of ``--init-from-teacher``). Results:
 ``benchmarks/results/distill_efficacy_<tag>.json``.
 Run folders are reused: finished runs are not trained again, interrupted ones resume.
 With ``--lambda-fd`` / ``--lambda-od`` (or ``--no-mode-kd``: output KD without the mode
-cross-entropy; ``--mode-matching trajectory``: modes paired by distance;
+cross-entropy; ``--mode-matching trajectory``: modes paired by distance; ``--mode-matching winner``:
+each teacher sample trains its nearest student mode;
 ``--num-samples S``: teacher samples per mode and step; ``--init-from-teacher``: students
 start from the teacher's shared weights) the students
 get folders and a results file of their own (``..._lambda_od-5-0-1-10.json``,
@@ -84,7 +85,8 @@ def main() -> None:
         "--mode-matching",
         default="index",
         choices=MODE_MATCHINGS,
-        help="output KD's mode pairing (index: the method; trajectory: nearest teacher mode)",
+        help="output KD's mode pairing (index: the method; trajectory: nearest teacher "
+        "mode; winner: each teacher sample with its nearest student mode)",
     )
     parser.add_argument(
         "--num-samples", type=int, default=1, help="teacher samples per mode and step"

@@ -207,9 +207,10 @@ def _add_train(sub: argparse._SubParsersAction) -> None:
     dst.add_argument(
         "--mode-matching",
         default="index",
-        choices=("index", "trajectory"),  # fokd_pyg.distill.output.MODE_MATCHINGS
-        help="output KD pairs mode i with teacher mode i (index, the method) or with the "
-        "nearest free teacher mode (trajectory)",
+        choices=("index", "trajectory", "winner"),  # fokd_pyg.distill.output.MODE_MATCHINGS
+        help="output KD pairs mode i with teacher mode i (index, the method), with the "
+        "nearest free teacher mode (trajectory), or each teacher sample with the nearest "
+        "student mode (winner)",
     )
     dst.add_argument(
         "--taps",

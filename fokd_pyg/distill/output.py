@@ -28,7 +28,9 @@ not the paper's) pairs them one-to-one by distance instead: per agent, the permu
 of the teacher modes that minimises the summed mean L2 distance over the valid future
 steps between each student mode and its teacher mode (:func:`match_teacher_modes`), so
 output KD pulls every student mode toward the nearest free teacher mode rather than
-toward the teacher's mode of the same index.
+toward the teacher's mode of the same index. ``mode_matching="winner"`` (an option too)
+pairs every teacher *sample* with its nearest student mode, winner-takes-all, as the
+prediction loss pairs the ground truth (:func:`~fokd_pyg.distill.winner.winner_kd`).
 """
 
 from __future__ import annotations
@@ -41,6 +43,7 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
+from fokd_pyg.distill.winner import kd_element_nll, winner_kd
 from fokd_pyg.losses import DISTRIBUTIONS
 from fokd_pyg.nn.taps import TapRecord
 
@@ -63,7 +66,7 @@ def _check_distribution(distribution: str) -> str:
 
 
 #: How output KD pairs student and teacher modes (module docstring).
-MODE_MATCHINGS = ("index", "trajectory")
+MODE_MATCHINGS = ("index", "trajectory", "winner")
 
 #: Largest ``K`` matched exactly (all ``K!`` permutations); larger ``K`` greedily.
 EXACT_MATCHING_MODES = 6
@@ -190,12 +193,9 @@ def regression_kd(
         )
     if valid.shape != (student_loc.shape[0], student_loc.shape[2]):
         raise ValueError(f"valid has shape {list(valid.shape)} for loc {list(student_loc.shape)}")
-    diff = samples - student_loc.unsqueeze(0)
-    s = adjusted_scale.unsqueeze(0)
-    if distribution == "laplace":
-        element = torch.log(s) + diff.abs() / s
-    else:
-        element = torch.log(s) + diff.square() / (2.0 * s.square())
+    element = kd_element_nll(
+        samples - student_loc.unsqueeze(0), adjusted_scale.unsqueeze(0), distribution
+    )
     weight = valid[None, :, None, :, None].to(element.dtype).expand_as(element)
     count = weight.sum()
     if count == 0:
@@ -302,8 +302,9 @@ class OutputDistillation(nn.Module):
         init_scale: Initial adjusted scale.
         mode_kd: Add the mode-logit cross-entropy (False: ``cls`` is zero, the loss is
             the regression term alone).
-        mode_matching: ``"index"`` (mode ``i`` with mode ``i``, the method) or
-            ``"trajectory"`` (:func:`match_teacher_modes`).
+        mode_matching: ``"index"`` (mode ``i`` with mode ``i``, the method),
+            ``"trajectory"`` (:func:`match_teacher_modes`) or ``"winner"`` (every teacher
+            sample with its nearest student mode, :func:`~fokd_pyg.distill.winner.winner_kd`).
     """
 
     def __init__(
@@ -385,6 +386,19 @@ class OutputDistillation(nn.Module):
             self.num_samples,
             generator,
         )
+        if self.mode_matching == "winner":
+            reg, cls = winner_kd(
+                student_out["loc"],
+                scale,
+                student_out["pi"],
+                samples,
+                teacher_out["pi"],
+                valid,
+                self.student_distribution,
+                self.tau,
+            )
+            cls = cls if self.mode_kd else reg.new_zeros(())
+            return {"reg": reg, "cls": cls, "loss": reg + cls}
         reg = regression_kd(student_out["loc"], scale, samples, valid, self.student_distribution)
         if self.mode_kd:
             cls = mode_kd(student_out["pi"], teacher_out["pi"], self.tau, valid.any(dim=-1))

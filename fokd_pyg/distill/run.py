@@ -57,8 +57,9 @@ class DistillOptions:
         num_samples: Teacher samples per mode and step for output KD.
         tau: Mode cross-entropy temperature.
         mode_kd: False drops the mode cross-entropy from output KD (ablation).
-        mode_matching: Output KD's mode pairing, ``"index"`` (the method) or
-            ``"trajectory"`` (nearest teacher mode, one-to-one).
+        mode_matching: Output KD's mode pairing, ``"index"`` (the method),
+            ``"trajectory"`` (nearest teacher mode, one-to-one) or ``"winner"`` (each
+            teacher sample with its nearest student mode).
         init_from_teacher: Start the student from the teacher's weights wherever name
             and shape agree (:func:`~fokd_pyg.warm_start.warm_start`;
             not the paper's method, which starts from scratch).
