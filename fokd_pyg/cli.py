@@ -105,6 +105,7 @@ def _distill(args: argparse.Namespace) -> int:
         mode_kd=not args.no_mode_kd,
         mode_matching=args.mode_matching,
         init_from_teacher=args.init_from_teacher,
+        mapless_teacher=args.mapless_teacher,
     )
     distill(config, options, resume=args.resume)
     return 0
@@ -223,6 +224,11 @@ def _add_train(sub: argparse._SubParsersAction) -> None:
         "--init-from-teacher",
         action="store_true",
         help="start the student from the teacher's weights where name and shape agree",
+    )
+    dst.add_argument(
+        "--mapless-teacher",
+        action="store_true",
+        help="the teacher is a mapless model (the self-distillation control)",
     )
     dst.set_defaults(func=_distill)
     ev = sub.add_parser("eval", help="minADE/minFDE/MR/brier-minFDE of checkpoints")

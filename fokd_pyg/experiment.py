@@ -76,6 +76,7 @@ _TAGGED_OPTIONS = {
     "mode_matching": "index",
     "num_samples": 1,
     "init_from_teacher": False,
+    "mapless_teacher": False,
 }
 
 
@@ -83,7 +84,7 @@ def weights_tag(distill_options: dict[str, Any] | None) -> str:
     """``"_lambda_od-5-0-1-10"`` for distillation settings other than the backbone's
     (``lambda_fd`` / ``lambda_od`` given, ``mode_kd`` False -> ``"_no-mode-kd"``, ``tau``
     not 0.5, ``mode_matching`` not ``"index"``, ``num_samples`` not 1, ``init_from_teacher``
-    -> ``"_init-from-teacher"``), ``""`` for none:
+    -> ``"_init-from-teacher"``, ``mapless_teacher`` -> ``"_mapless-teacher"``), ``""`` for none:
     names the folders and results of students distilled with them."""
     options = distill_options or {}
     parts = []
@@ -93,8 +94,8 @@ def weights_tag(distill_options: dict[str, Any] | None) -> str:
             continue
         if key == "mode_kd":
             parts.append("_no-mode-kd")
-        elif key == "init_from_teacher":
-            parts.append("_init-from-teacher")
+        elif key in ("init_from_teacher", "mapless_teacher"):
+            parts.append("_" + key.replace("_", "-"))
         else:
             parts.append(f"_{key}-{value}")
     return re.sub(r"[^\w-]+", "-", "".join(parts))

@@ -77,7 +77,7 @@ def test_train_distill_eval_and_plot_predictions(
     assert png.stat().st_size > 10_000
 
 
-def test_distill_refuses_a_mapless_teacher(
+def test_distill_refuses_a_mapless_teacher_unless_asked_for_the_control(
     tmp_path: Path, scene_folder: Callable[..., str]
 ) -> None:
     data = scene_folder(tmp_path / "scenes", 4, agents=3)
@@ -87,6 +87,15 @@ def test_distill_refuses_a_mapless_teacher(
     teacher = str(tmp_path / "m" / "last.pt")
     with pytest.raises(ValueError, match="must be map-based"):
         main(["distill", *common, "--teacher", teacher, "--out", str(tmp_path / "s")])
+    # the self-distillation control asks for a mapless teacher, and only a mapless one
+    control = ["distill", *common, "--teacher", teacher, "--mapless-teacher"]
+    assert main([*control, "--out", str(tmp_path / "s"), "--mode-matching", "winner"]) == 0
+    saved = load_checkpoint(tmp_path / "s" / "last.pt")["config"]
+    assert saved["input"] == "mapless" and saved["distill"]["mapless_teacher"] is True
+    assert saved["distill"]["mode_matching"] == "winner"
+    assert main(["train", *common, "--input", "map", "--out", str(tmp_path / "t")]) == 0
+    with pytest.raises(ValueError, match="is a map model; mapless_teacher=True"):
+        main([*control[:-2], str(tmp_path / "t" / "last.pt"), *control[-1:], "--out", "x"])
 
 
 def test_teacher_refuses_a_mapless_batch() -> None:

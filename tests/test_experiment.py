@@ -50,6 +50,8 @@ def test_weights_tag_names_only_settings_other_than_the_defaults() -> None:
     assert weights_tag({"lambda_fd": "10", "mode_kd": False}) == "_lambda_fd-10_no-mode-kd"
     assert weights_tag({"tau": 1.0}) == "_tau-1-0"
     assert weights_tag({"mode_matching": "trajectory"}) == "_mode_matching-trajectory"
+    assert weights_tag({"mode_matching": "winner"}) == "_mode_matching-winner"
+    assert weights_tag({"mapless_teacher": True}) == "_mapless-teacher"
     assert weights_tag({"mode_matching": "index", "num_samples": 1}) == ""
     assert weights_tag({"num_samples": 8}) == "_num_samples-8"
     assert weights_tag({"init_from_teacher": False}) == ""

@@ -63,6 +63,9 @@ class DistillOptions:
         init_from_teacher: Start the student from the teacher's weights wherever name
             and shape agree (:func:`~fokd_pyg.warm_start.warm_start`;
             not the paper's method, which starts from scratch).
+        mapless_teacher: Accept a mapless teacher checkpoint (a control, not the
+            method: self-distillation, where the teacher knows no more of the map than
+            the student, separates what the map adds from what distillation alone does).
     """
 
     teacher: str
@@ -79,6 +82,7 @@ class DistillOptions:
     mode_kd: bool = True
     mode_matching: str = "index"
     init_from_teacher: bool = False
+    mapless_teacher: bool = False
 
     def __post_init__(self) -> None:
         if self.mode_matching not in MODE_MATCHINGS:
@@ -161,10 +165,16 @@ def distilled_run_config(
     SHA-1 (``teacher_sha1``) in ``distill``."""
     if teacher_config is None:
         teacher_config = trained_config(options.teacher)
-    if teacher_config.input != "map":
+    wanted = "mapless" if options.mapless_teacher else "map"
+    if teacher_config.input != wanted:
+        hint = (
+            "mapless_teacher=True (--mapless-teacher) asks for a mapless one"
+            if options.mapless_teacher
+            else "a teacher must be map-based (fokd train --input map; a mapless teacher "
+            "is the self-distillation control, --mapless-teacher)"
+        )
         raise ValueError(
-            f"teacher checkpoint {options.teacher} is a {teacher_config.input} model; "
-            "a teacher must be map-based (fokd train --input map)"
+            f"teacher checkpoint {options.teacher} is a {teacher_config.input} model; {hint}"
         )
     out = student_config(config, teacher_config)
     # the teacher's bytes, not only its path, define the run: a teacher retrained in
