@@ -94,7 +94,7 @@ class Distiller(nn.Module):
         tau: Temperature of the mode cross-entropy.
         mode_kd: Include the mode cross-entropy in output KD (False: regression only).
         mode_matching: Output KD's pairing of modes, ``"index"`` (the method) or
-            ``"trajectory"`` (see :func:`~fokd_pyg.distill.output.match_teacher_modes`)
+            ``"trajectory"`` (see :func:`~fokd_pyg.distill.mode_matching.match_teacher_modes`)
             or ``"winner"`` (see :func:`~fokd_pyg.distill.winner.winner_kd`).
         decoder_mode_dim: Mode axis of a per-mode ``decoder_hidden`` (1 or 0).
         hidden_tap: Name of the student tap feeding the adjusted-scale head.
