@@ -49,6 +49,7 @@ __all__ = [
     "training_targets",
     "best_mode",
     "gaussian_nll",
+    "kd_element_nll",
     "laplace_nll",
     "nll",
     "prediction_loss",
@@ -98,6 +99,26 @@ def nll(distribution: str, loc: Tensor, scale: Tensor, target: Tensor, eps: floa
         return laplace_nll(loc, scale, target, eps)
     if distribution == "gaussian":
         return gaussian_nll(loc, scale, target, eps)
+    raise ValueError(
+        f"unknown output distribution {distribution!r}; expected one of {DISTRIBUTIONS}"
+    )
+
+
+def kd_element_nll(diff: Tensor, scale: Tensor, distribution: str) -> Tensor:
+    """Elementwise NLL without its constants, as output KD scores teacher samples.
+
+    Laplace ``log s + |d| / s``; Gaussian ``log s + d^2 / (2 s^2)`` (the NLLs less
+    ``log 2`` and ``0.5 log 2 pi``, which change no gradient); no clamp on ``scale``.
+
+    Args:
+        diff: ``x - mu``, any shape.
+        scale: Positive scale, broadcastable to ``diff``.
+        distribution: ``"laplace"`` or ``"gaussian"``.
+    """
+    if distribution == "laplace":
+        return torch.log(scale) + diff.abs() / scale
+    if distribution == "gaussian":
+        return torch.log(scale) + diff.square() / (2.0 * scale.square())
     raise ValueError(
         f"unknown output distribution {distribution!r}; expected one of {DISTRIBUTIONS}"
     )

@@ -13,6 +13,7 @@ from fokd_pyg.losses import (
     agent_frame_targets,
     best_mode,
     gaussian_nll,
+    kd_element_nll,
     laplace_nll,
     prediction_loss,
     soft_target_cross_entropy,
@@ -192,3 +193,15 @@ def test_agent_frame_targets_rotate_by_minus_heading() -> None:
     torch.testing.assert_close(y[0], torch.tensor([[1.0, 0.0], [2.0, 0.0]]))
     torch.testing.assert_close(y[1], agent.y[1])
     assert valid.tolist() == [[True, True], [True, False]]
+
+
+def test_kd_element_nll_is_the_nll_less_its_constants() -> None:
+    diff = torch.tensor([1.0, -3.0, 0.0])
+    scale = torch.tensor([2.0, 0.5, 1.0])
+    zero = torch.zeros(3)
+    laplace = laplace_nll(zero, scale, diff) - math.log(2.0)
+    gaussian = gaussian_nll(zero, scale, diff) - 0.5 * math.log(2.0 * math.pi)
+    torch.testing.assert_close(kd_element_nll(diff, scale, "laplace"), laplace)
+    torch.testing.assert_close(kd_element_nll(diff, scale, "gaussian"), gaussian)
+    with pytest.raises(ValueError, match="unknown output distribution 'cauchy'"):
+        kd_element_nll(diff, scale, "cauchy")

@@ -42,8 +42,8 @@ import torch.nn.functional as F
 from torch import Tensor, nn
 
 from fokd_pyg.distill.mode_matching import match_teacher_modes
-from fokd_pyg.distill.winner import kd_element_nll, winner_kd
-from fokd_pyg.losses import DISTRIBUTIONS
+from fokd_pyg.distill.winner import winner_kd
+from fokd_pyg.losses import DISTRIBUTIONS, kd_element_nll
 from fokd_pyg.nn.taps import TapRecord
 
 __all__ = [

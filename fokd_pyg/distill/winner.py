@@ -10,7 +10,7 @@ modes, ``T`` future steps.
   steps (as :func:`~fokd_pyg.losses.best_mode` picks the best mode for the ground
   truth), without gradient.
 * Regression: the NLL of the sample under that student mode with the adjusted scale
-  (the same per-element expressions as :func:`~fokd_pyg.distill.output.regression_kd`),
+  (:func:`~fokd_pyg.losses.kd_element_nll`, as :func:`~fokd_pyg.distill.output.regression_kd`),
   weighted by the teacher's mode probability ``p_j = softmax(pi_t / tau)_j`` and
   averaged over the valid steps. Since ``sum_j p_j = 1`` the value has the scale of the
   index pairing's mean.
@@ -28,21 +28,9 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor
 
-from fokd_pyg.losses import soft_target_cross_entropy
+from fokd_pyg.losses import kd_element_nll, soft_target_cross_entropy
 
-__all__ = ["kd_element_nll", "winner_kd"]
-
-
-def kd_element_nll(diff: Tensor, scale: Tensor, distribution: str) -> Tensor:
-    """Per-element output-KD NLL without constants, the shape of ``diff``.
-
-    Laplace ``log s + |d| / s``; Gaussian ``log s + d^2 / (2 s^2)``.
-    """
-    if distribution == "laplace":
-        return torch.log(scale) + diff.abs() / scale
-    if distribution == "gaussian":
-        return torch.log(scale) + diff.square() / (2.0 * scale.square())
-    raise ValueError(f"output KD knows laplace and gaussian, not {distribution!r}")
+__all__ = ["winner_kd"]
 
 
 def winner_kd(

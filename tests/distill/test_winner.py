@@ -8,7 +8,7 @@ import pytest
 import torch
 
 from fokd_pyg.distill.output import OutputDistillation, regression_kd
-from fokd_pyg.distill.winner import kd_element_nll, winner_kd
+from fokd_pyg.distill.winner import winner_kd
 
 LN2 = math.log(2.0)
 
@@ -110,8 +110,6 @@ def test_winner_kd_refuses_mismatched_shapes_and_bad_tau() -> None:
         winner_kd(loc, loc + 1, pi, samples, pi, valid[:, :3], "laplace")
     with pytest.raises(ValueError, match="tau"):
         winner_kd(loc, loc + 1, pi, samples, pi, valid, "laplace", tau=0.0)
-    with pytest.raises(ValueError, match="cauchy"):
-        kd_element_nll(loc, loc + 1, "cauchy")
 
 
 def test_output_distillation_routes_winner_and_mode_kd_off() -> None:
