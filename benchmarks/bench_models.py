@@ -44,9 +44,9 @@ from torch_geometric.loader import DataLoader
 
 from fokd_pyg.losses import agent_frame_targets, prediction_loss
 from fokd_pyg.nn.registry import BACKBONES, build_backbone
-from fokd_pyg.objective import PredictionObjective
-from fokd_pyg.optim import build_optimizer
-from fokd_pyg.train import TrainConfig, load_dataset
+from fokd_pyg.training import TrainConfig, load_dataset
+from fokd_pyg.training.objective import PredictionObjective
+from fokd_pyg.training.optim import build_optimizer
 
 RESULTS = Path(__file__).parent / "results" / "models.json"
 #: Official HiVT on this kind of machine (ANCHORS.md), measured at a ~320 GFLOP/s reference.

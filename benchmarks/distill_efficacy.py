@@ -47,7 +47,8 @@ from pathlib import Path
 
 from fokd_pyg.distill.output import MODE_MATCHINGS
 from fokd_pyg.evaluate import format_metrics
-from fokd_pyg.experiment import (
+from fokd_pyg.training import TrainConfig
+from fokd_pyg.training.experiment import (
     ABLATIONS,
     VARIANTS,
     compare,
@@ -57,7 +58,6 @@ from fokd_pyg.experiment import (
     train_teachers,
     weights_tag,
 )
-from fokd_pyg.train import TrainConfig
 
 RESULTS = Path(__file__).parent / "results"
 

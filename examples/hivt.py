@@ -14,14 +14,14 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from fokd_pyg.data.source import shared_data_dir
+from fokd_pyg.data.source import data_root
 from fokd_pyg.evaluate import format_metrics
-from fokd_pyg.experiment import compare
-from fokd_pyg.train import TrainConfig
+from fokd_pyg.training import TrainConfig
+from fokd_pyg.training.experiment import compare
 
 
 def main() -> None:
-    real = shared_data_dir() is not None
+    real = data_root() is not None
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--backbone", default="hivt-64")
     parser.add_argument("--data", default="av1-mini:train" if real else "synthetic:scenes=600")

@@ -17,7 +17,7 @@ from pathlib import Path
 from torch_geometric.loader import DataLoader
 
 from fokd_pyg.evaluate import evaluate, format_metrics
-from fokd_pyg.train import TrainConfig, load_dataset, load_trained, train
+from fokd_pyg.training import TrainConfig, load_dataset, load_trained, train
 
 #: Synthetic timing -> future steps (the town's ``timing`` option).
 FUTURE_STEPS = {"av1": 30, "av2": 60}

@@ -52,7 +52,7 @@ def _plot_scene(args: argparse.Namespace) -> int:
 
 
 def _config_from_args(args: argparse.Namespace) -> Any:
-    from fokd_pyg.train import TrainConfig
+    from fokd_pyg.training import TrainConfig
 
     return TrainConfig(
         backbone=args.backbone,
@@ -79,7 +79,7 @@ def _config_from_args(args: argparse.Namespace) -> Any:
 
 
 def _train(args: argparse.Namespace) -> int:
-    from fokd_pyg.train import train
+    from fokd_pyg.training import train
 
     train(_config_from_args(args), resume=args.resume)
     return 0
@@ -114,7 +114,7 @@ def _distill(args: argparse.Namespace) -> int:
 def _plot_predictions(args: argparse.Namespace) -> int:
     from fokd_pyg.data.registry import open_source
     from fokd_pyg.predict import focal_prediction, run_name
-    from fokd_pyg.train import load_trained
+    from fokd_pyg.training import load_trained
     from fokd_pyg.viz import plot_predictions
 
     source = open_source(args.source)
@@ -135,7 +135,7 @@ def _eval(args: argparse.Namespace) -> int:
     from torch_geometric.loader import DataLoader
 
     from fokd_pyg.evaluate import evaluate, format_metrics
-    from fokd_pyg.train import load_dataset, load_trained
+    from fokd_pyg.training import load_dataset, load_trained
 
     rows = {}
     for ckpt in args.ckpt:

@@ -57,9 +57,9 @@ def run_demo(
     from fokd_pyg.data.registry import open_source
     from fokd_pyg.data.stats import format_stats, scene_stats
     from fokd_pyg.evaluate import format_metrics
-    from fokd_pyg.experiment import compare
     from fokd_pyg.predict import focal_prediction
-    from fokd_pyg.train import TrainConfig, load_trained
+    from fokd_pyg.training import TrainConfig, load_trained
+    from fokd_pyg.training.experiment import compare
 
     out.mkdir(parents=True, exist_ok=True)
     num = scenes if scenes is not None else (24 if quick else 600)

@@ -12,6 +12,7 @@ from typing import Any
 
 import numpy as np
 
+from fokd_pyg.files import atomic_write
 from fokd_pyg.graph import scene_frame
 from fokd_pyg.scene import AgentType, Scene
 
@@ -87,13 +88,13 @@ def _draw_scene(ax: Any, scene: Scene, extent: float, proxies: bool, future: boo
 def save_figure(fig: Any, out: str | os.PathLike[str]) -> Path:
     """Save ``fig`` to ``out`` atomically (temp file in the same folder, then rename)."""
     out = Path(out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = out.with_name(f".{out.stem}.tmp{out.suffix}")
+    if out.is_dir():
+        raise ValueError(f"plot output {out} is a folder; give a file name such as {out}/plot.png")
+    kind = out.suffix.lstrip(".").lower() or "png"
     try:
-        fig.savefig(tmp, dpi=130, bbox_inches="tight")
-        os.replace(tmp, out)
+        with atomic_write(out) as f:
+            fig.savefig(f, format=kind, dpi=130, bbox_inches="tight")
     finally:
-        tmp.unlink(missing_ok=True)
         _pyplot().close(fig)
     return out
 

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 from collections.abc import Callable
 from pathlib import Path
 
@@ -9,14 +10,32 @@ import numpy as np
 import pytest
 
 from fokd_pyg.data.scene_files import save_scene
-from fokd_pyg.data.source import shared_data_dir
+from fokd_pyg.data.source import data_root
 from fokd_pyg.scene import Scene
+
+
+def _find_shared_data() -> Path | None:
+    """The first ``shared/data`` beside the checkout or the working directory."""
+    for base in (*Path(__file__).resolve().parents, Path.cwd(), *Path.cwd().parents):
+        candidate = base / "shared" / "data"
+        if candidate.is_dir():
+            return candidate
+    return None
+
+
+def pytest_configure(config: pytest.Config) -> None:
+    """Point the library at ``../shared/data`` (``$FOKD_DATA``) unless the caller did."""
+    if not os.environ.get("FOKD_DATA"):
+        found = _find_shared_data()
+        if found is not None:
+            os.environ["FOKD_DATA"] = str(found)
 
 
 @pytest.fixture(scope="session")
 def shared_data() -> Path:
-    """The real-data folder (``../shared/data``); skips the test when it is absent."""
-    root = shared_data_dir()
+    """The real-data folder (``$FOKD_DATA``, else ``../shared/data``); skips the test
+    when it is absent."""
+    root = data_root()
     if root is None:
         pytest.skip(
             "../shared/data not found: real-data tests need the Argoverse files beside the checkout"

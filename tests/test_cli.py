@@ -8,10 +8,10 @@ from pathlib import Path
 import pytest
 import torch
 
-from fokd_pyg.checkpoint import load_checkpoint
 from fokd_pyg.cli import main
 from fokd_pyg.nn.registry import build_backbone
-from fokd_pyg.train import trained_config
+from fokd_pyg.training import trained_config
+from fokd_pyg.training.checkpoint import load_checkpoint
 
 FAST = ["--quiet", "--preprocess-workers", "0", "--batch-size", "4", "--epochs", "1"]
 

@@ -9,7 +9,7 @@ from torch import nn
 from fokd_pyg.data.synthetic import SyntheticTown
 from fokd_pyg.losses import agent_frame_targets
 from fokd_pyg.predict import focal_prediction, run_name
-from fokd_pyg.train import TrainConfig
+from fokd_pyg.training import TrainConfig
 
 
 class _Oracle(nn.Module):

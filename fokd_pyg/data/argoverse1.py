@@ -35,7 +35,6 @@ that cannot be read (truncated, corrupt, missing arrays, inconsistent pointers) 
 
 from __future__ import annotations
 
-import os
 import zipfile
 import zlib
 from pathlib import Path
@@ -43,7 +42,8 @@ from typing import Any
 
 import numpy as np
 
-from fokd_pyg.data.source import shared_data_dir
+from fokd_pyg.data.source import data_root
+from fokd_pyg.files import file_digest
 from fokd_pyg.scene import AgentType, Scene, SceneError
 
 __all__ = ["Argoverse1Mini", "NUM_OBS", "NUM_STEPS", "within_lane_edges"]
@@ -94,7 +94,7 @@ class Argoverse1Mini:
 
     Args:
         split_or_path: ``"train"`` or ``"val"`` (resolved under
-            ``shared_data_dir()/argoverse1_mini/``), or a path to such an ``.npz``.
+            ``$FOKD_DATA/argoverse1_mini/``), or a path to such an ``.npz``.
         within_lane_edges: derive successor / predecessor edges between consecutive
             segments of a lane (the file has no other lane connectivity).
 
@@ -104,11 +104,12 @@ class Argoverse1Mini:
 
     def __init__(self, split_or_path: str, within_lane_edges: bool = True) -> None:
         if split_or_path in _SPLITS:
-            root = shared_data_dir()
+            root = data_root()
             if root is None:
                 raise FileNotFoundError(
-                    f"Argoverse 1 mini split {split_or_path!r}: ../shared/data not found "
-                    "(set FOKD_DATA or pass a path to the .npz)"
+                    f"Argoverse 1 mini split {split_or_path!r}: set FOKD_DATA to the folder "
+                    "that holds argoverse1_mini/, or give the path of the .npz "
+                    "(av1-mini:PATH/train.npz)"
                 )
             path = root / "argoverse1_mini" / f"{split_or_path}.npz"
             self.split = split_or_path
@@ -221,12 +222,10 @@ class Argoverse1Mini:
         return self._arrays()["origin"][index].copy()
 
     def cache_key(self) -> dict[str, Any]:
-        stat = os.stat(self.path)
         return {
             "kind": "av1-mini",
             "path": str(self.path),
-            "size": stat.st_size,
-            "mtime_ns": stat.st_mtime_ns,
+            "sha1": file_digest(self.path),
             "within_lane_edges": self.within_lane_edges,
         }
 

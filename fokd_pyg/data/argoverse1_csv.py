@@ -23,13 +23,13 @@ no ``AGENT`` row, a track listed twice at one timestamp, ...) raise a
 from __future__ import annotations
 
 import csv
-import hashlib
 import os
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from fokd_pyg.files import files_fingerprint
 from fokd_pyg.scene import AgentType, Scene, SceneError
 
 __all__ = ["Argoverse1CSV", "COLUMNS", "parse_argoverse1_csv"]
@@ -199,15 +199,11 @@ class Argoverse1CSV:
         return parse_argoverse1_csv(self.files[index], tolerance=self.tolerance)
 
     def cache_key(self) -> dict[str, Any]:
-        digest = hashlib.sha1()
-        for f in self.files:
-            stat = f.stat()
-            digest.update(f"{f.name}\0{stat.st_size}\0{stat.st_mtime_ns}\n".encode())
         return {
             "kind": "av1-csv",
             "path": str(self.root),
             "files": len(self.files),
-            "fingerprint": digest.hexdigest(),
+            "fingerprint": files_fingerprint(self.files),
             "tolerance": self.tolerance,
         }
 

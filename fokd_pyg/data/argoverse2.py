@@ -43,7 +43,6 @@ that is missing or unobserved at step 49, a degenerate (zero-length) lane segmen
 
 from __future__ import annotations
 
-import hashlib
 import os
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -53,6 +52,7 @@ from typing import Any
 import numpy as np
 
 from fokd_pyg.data.argoverse1 import within_lane_edges
+from fokd_pyg.files import files_fingerprint
 from fokd_pyg.scene import AgentType, Scene, SceneError, TurnDirection
 
 __all__ = ["AV2_AGENT_TYPES", "Argoverse2", "Av2Scenario", "load_scenario", "turn_direction"]
@@ -366,17 +366,13 @@ class Argoverse2:
         return self.scenario(index).scene
 
     def cache_key(self) -> dict[str, Any]:
-        digest = hashlib.sha1()
-        for parquet in self.files:
-            for f in (parquet, self.map_path(parquet)):
-                stat = f.stat() if f.exists() else None
-                size, mtime = (stat.st_size, stat.st_mtime_ns) if stat else (-1, -1)
-                digest.update(f"{f.parent.name}/{f.name}\0{size}\0{mtime}\n".encode())
+        inputs = [f for parquet in self.files for f in (parquet, self.map_path(parquet))]
+        fingerprint = files_fingerprint(inputs, self.root)
         return {
             "kind": "av2",
             "path": str(self.root),
             "scenarios": len(self.files),
-            "fingerprint": digest.hexdigest(),
+            "fingerprint": fingerprint,
             "turn_threshold_deg": self.turn_threshold_deg,
         }
 

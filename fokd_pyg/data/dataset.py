@@ -58,7 +58,6 @@ import os
 import pickle
 import re
 import sys
-import tempfile
 import warnings
 from collections.abc import Callable
 from concurrent.futures import ProcessPoolExecutor, as_completed
@@ -79,8 +78,8 @@ from fokd_pyg.data.shard_codec import (
     encode_shard,
 )
 from fokd_pyg.data.source import SceneSource
+from fokd_pyg.files import atomic_write, exclusive_lock
 from fokd_pyg.graph import SceneGraph, build_graph
-from fokd_pyg.locks import exclusive_lock
 from fokd_pyg.scene import SceneError
 
 __all__ = ["SCHEMA_VERSION", "SceneGraphDataset", "cache_folder_name"]
@@ -100,16 +99,9 @@ def cache_folder_name(source: SceneSource, graph_kwargs: dict[str, Any]) -> tupl
     return f"{name}-{digest}", json.loads(text)
 
 
-def _atomic_write(path: Path, payload: bytes, tag: str) -> None:
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.{tag}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as f:
-            f.write(payload)
-        os.chmod(tmp, 0o644)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+def _atomic_write(path: Path, payload: bytes) -> None:
+    with atomic_write(path) as f:
+        f.write(payload)
 
 
 def _cache_lock(cache_dir: Path) -> AbstractContextManager[None]:
@@ -155,7 +147,7 @@ def _build_shard(
     buffer = io.BytesIO()
     torch.save(encode_shard(graphs), buffer)
     payload = buffer.getvalue()
-    _atomic_write(folder / shard["file"], payload, tag)
+    _atomic_write(folder / shard["file"], payload)
     return {**shard, "bytes": len(payload), "sha1": hashlib.sha1(payload).hexdigest()}
 
 
@@ -265,7 +257,7 @@ class SceneGraphDataset(Dataset):
                     raise RuntimeError(f"shard {self.cache_dir / shard['file']} unreadable")
                 loaded[shard["file"]] = graphs
             text = json.dumps({"format": SHARD_FORMAT, **manifest}, indent=1)
-            _atomic_write(self.cache_dir / _MANIFEST, text.encode(), f"{os.getpid()}")
+            _atomic_write(self.cache_dir / _MANIFEST, text.encode())
         self._shards = [loaded[s["file"]] for s in manifest["shards"]]
         self._where = [(j, i) for j, shard in enumerate(self._shards) for i in range(len(shard))]
 

@@ -5,15 +5,14 @@
 
 from __future__ import annotations
 
-import hashlib
 import os
-import tempfile
 import zipfile
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from fokd_pyg.files import atomic_write, files_fingerprint
 from fokd_pyg.scene import LANE_EDGE_TYPES, Scene, SceneError
 
 __all__ = ["SceneFiles", "load_scene", "save_scene", "write_scenes"]
@@ -42,15 +41,8 @@ def save_scene(path: str | os.PathLike[str], scene: Scene) -> Path:
     )
     arrays["meta_dt"] = np.array(scene.dt, np.float64)
     arrays["meta_str"] = np.array([str(scene.scene_id), scene.city])
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as f:
-            np.savez_compressed(f, **arrays)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    with atomic_write(path) as f:
+        np.savez_compressed(f, **arrays)
     return path
 
 
@@ -99,11 +91,8 @@ class SceneFiles:
         return load_scene(self.files[index]).validate()
 
     def cache_key(self) -> dict[str, Any]:
-        digest = hashlib.sha1()
-        for f in self.files:
-            st = f.stat()
-            digest.update(f"{f.name}:{st.st_size}:{st.st_mtime_ns}".encode())
-        return {"source": "scenes", "root": str(self.root.resolve()), "files": digest.hexdigest()}
+        fingerprint = files_fingerprint(self.files)
+        return {"source": "scenes", "root": str(self.root.resolve()), "files": fingerprint}
 
 
 def write_scenes(source: Any, out: str | os.PathLike[str], progress: bool = True) -> list[Path]:

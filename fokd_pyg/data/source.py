@@ -1,4 +1,4 @@
-"""The protocol every scene source implements, and where the shared data lives."""
+"""The protocol every scene source implements, and where named real datasets live."""
 
 from __future__ import annotations
 
@@ -8,7 +8,7 @@ from typing import Any, Protocol, runtime_checkable
 
 from fokd_pyg.scene import Scene
 
-__all__ = ["SceneSource", "shared_data_dir"]
+__all__ = ["SceneSource", "data_root"]
 
 
 @runtime_checkable
@@ -29,15 +29,11 @@ class SceneSource(Protocol):
     def cache_key(self) -> dict[str, Any]: ...
 
 
-def shared_data_dir() -> Path | None:
-    """The real-data folder: ``$FOKD_DATA`` if set, else the first ``shared/data`` found
-    beside the current directory or the package checkout; None when absent."""
+def data_root() -> Path | None:
+    """The folder of named real datasets (``argoverse1_mini/``, ...): ``$FOKD_DATA``, or
+    None when it is unset or not a folder. The library never searches for data on its
+    own; a source given as a path reads that path."""
     env = os.environ.get("FOKD_DATA")
-    if env:
-        return Path(env) if Path(env).is_dir() else None
-    here = Path(__file__).resolve()
-    for base in (Path.cwd(), *Path.cwd().parents, *here.parents):
-        candidate = base / "shared" / "data"
-        if candidate.is_dir():
-            return candidate
+    if env and Path(env).is_dir():
+        return Path(env)
     return None

@@ -2,7 +2,7 @@
 
 :func:`distill` loads the teacher checkpoint, builds the student (same backbone and
 arguments, mapless input), a :class:`~fokd_pyg.distill.Distiller` sized by one dry
-forward, and trains it with :func:`fokd_pyg.train.train`. With ``cache_teacher`` the
+forward, and trains it with :func:`fokd_pyg.training.loop.train`. With ``cache_teacher`` the
 teacher's taps and outputs are computed once (:mod:`fokd_pyg.distill.teacher_cache`),
 so that an epoch costs about a mapless epoch. The checkpoint's ``model`` is the bare
 student: ``fokd eval`` reads it like any mapless model.
@@ -23,17 +23,17 @@ from torch import Tensor, nn
 from torch.utils.data import Subset
 from torch_geometric.loader import DataLoader
 
-from fokd_pyg.distill.distiller import DEFAULT_FEATURE_TAPS, Distiller
+from fokd_pyg.distill.distiller import Distiller, declared
 from fokd_pyg.distill.output import MODE_MATCHINGS
 from fokd_pyg.distill.schedule import Constant, parse_schedule
 from fokd_pyg.distill.teacher_cache import (
     TeacherAnnotated,
     build_teacher_cache,
-    file_digest,
     teacher_outputs_from_batch,
 )
-from fokd_pyg.train import TrainConfig, build_model, load_trained, train, trained_config
-from fokd_pyg.warm_start import warm_start
+from fokd_pyg.files import file_digest
+from fokd_pyg.training import TrainConfig, build_model, load_trained, train, trained_config
+from fokd_pyg.training.warm_start import warm_start
 
 __all__ = ["DistillObjective", "DistillOptions", "distill", "distilled_run_config"]
 
@@ -44,12 +44,10 @@ class DistillOptions:
 
     Attributes:
         teacher: Path of the teacher's checkpoint (``fokd train --input map``).
-        taps: Feature taps to distil (None: the teacher's ``distill_taps`` attribute,
-            else :data:`~fokd_pyg.distill.distiller.DEFAULT_FEATURE_TAPS`).
+        taps: Feature taps to distil (None: the teacher's ``distill_taps``).
         lambda_fd: Feature-KD weight schedule spec (see :mod:`fokd_pyg.distill.schedule`);
-            None: the teacher's ``distill_schedules[0]`` attribute, else ``"hivt-fd"``.
-        lambda_od: Output-KD weight schedule spec (None: ``distill_schedules[1]``, else
-            ``"hivt-od"``).
+            None: the teacher's ``paper_schedules[0]``.
+        lambda_od: Output-KD weight schedule spec (None: ``paper_schedules[1]``).
         decay: False keeps both weights at their epoch-0 values (the "without decay"
             ablation).
         feature_kd / output_kd / variational: Switch the terms (ablations).
@@ -61,7 +59,7 @@ class DistillOptions:
             ``"trajectory"`` (nearest teacher mode, one-to-one) or ``"winner"`` (each
             teacher sample with its nearest student mode).
         init_from_teacher: Start the student from the teacher's weights wherever name
-            and shape agree (:func:`~fokd_pyg.warm_start.warm_start`;
+            and shape agree (:func:`~fokd_pyg.training.warm_start.warm_start`;
             not the paper's method, which starts from scratch).
         mapless_teacher: Accept a mapless teacher checkpoint (a control, not the
             method: self-distillation, where the teacher knows no more of the map than
@@ -131,7 +129,7 @@ class DistillObjective(nn.Module):
 
 
 def _schedules(options: DistillOptions, teacher: nn.Module) -> tuple[Any, Any]:
-    default_fd, default_od = getattr(teacher, "distill_schedules", ("hivt-fd", "hivt-od"))
+    default_fd, default_od = declared(teacher, "paper_schedules", "teacher")
     fd = parse_schedule(options.lambda_fd or default_fd)
     od = parse_schedule(options.lambda_od or default_od)
     if not options.decay:
@@ -200,7 +198,7 @@ def distill(config: TrainConfig, options: DistillOptions, resume: bool = False) 
             done = warm_start(student, teacher)
             if cfg.progress:
                 print(f"student initialised from the teacher: {done.summary()}")
-        taps = options.taps or list(getattr(teacher, "distill_taps", DEFAULT_FEATURE_TAPS))
+        taps = options.taps or list(declared(teacher, "distill_taps", "teacher"))
         example = next(iter(DataLoader(train_set, batch_size=min(4, len(train_set)))))
         distiller = Distiller.from_example(
             teacher,

@@ -15,10 +15,8 @@ the ``{"taps": ..., "out": ...}`` the :class:`~fokd_pyg.distill.Distiller` accep
 
 from __future__ import annotations
 
-import hashlib
 import json
 import os
-import tempfile
 import warnings
 from collections.abc import Sequence
 from pathlib import Path
@@ -29,28 +27,19 @@ from torch import Tensor, nn
 from torch_geometric.loader import DataLoader
 from tqdm.auto import tqdm
 
+from fokd_pyg.files import atomic_write
 from fokd_pyg.nn.taps import TapRecord, TapRecorder
 
 __all__ = [
     "TeacherAnnotated",
     "TeacherCache",
     "build_teacher_cache",
-    "file_digest",
     "teacher_outputs_from_batch",
 ]
 
 CACHE_VERSION = 1
 _OUTPUTS = ("loc", "scale", "pi")
 _PREFIX = "teacher_"
-
-
-def file_digest(path: str | os.PathLike[str]) -> str:
-    """SHA-1 of a file's bytes (the teacher checkpoint's identity)."""
-    digest = hashlib.sha1()
-    with open(path, "rb") as f:
-        for block in iter(lambda: f.read(1 << 20), b""):
-            digest.update(block)
-    return digest.hexdigest()
 
 
 class TeacherCache:
@@ -68,15 +57,8 @@ class TeacherCache:
         return {name: value[a:b] for name, value in self.fields.items()}
 
     def save(self, path: Path) -> None:
-        path.parent.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-        os.close(fd)
-        try:
-            torch.save({"fields": self.fields, "ptr": self.ptr, "key": json.dumps(self.key)}, tmp)
-            os.replace(tmp, path)
-        except BaseException:
-            Path(tmp).unlink(missing_ok=True)
-            raise
+        with atomic_write(path) as f:
+            torch.save({"fields": self.fields, "ptr": self.ptr, "key": json.dumps(self.key)}, f)
 
     @classmethod
     def load(cls, path: Path, key: dict[str, Any]) -> TeacherCache | None:

@@ -140,6 +140,11 @@ def test_cache_key_tracks_the_file(small: dict[str, np.ndarray], tmp_path: Path)
     json.dumps(key)
     assert key["kind"] == "av1-mini" and key["path"] == str(path.resolve())
     os.utime(path, ns=(1, 1))
+    assert Argoverse1Mini(str(path)).cache_key() == key  # the bytes define the key
+    data = bytearray(path.read_bytes())
+    data[-30] ^= 0xFF  # same size, one byte changed, the old modification time restored
+    path.write_bytes(bytes(data))
+    os.utime(path, ns=(1, 1))
     assert Argoverse1Mini(str(path)).cache_key() != key
     assert (
         Argoverse1Mini(str(path), within_lane_edges=False).cache_key()["within_lane_edges"] is False

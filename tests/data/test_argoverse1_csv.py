@@ -108,6 +108,10 @@ def test_cache_key_changes_with_files(tmp_path: Path) -> None:
     json.dumps(key)
     assert key["kind"] == "av1-csv" and key["files"] == 1
     os.utime(path, ns=(5, 5))
+    assert Argoverse1CSV(tmp_path).cache_key()["fingerprint"] == key["fingerprint"]
+    text = path.read_text()
+    path.write_text(text.replace("1.", "2.", 1))  # same size, new bytes, old times
+    os.utime(path, ns=(5, 5))
     assert Argoverse1CSV(tmp_path).cache_key()["fingerprint"] != key["fingerprint"]
     _write_csv(tmp_path / "2.csv", _tracks())
     assert Argoverse1CSV(tmp_path).cache_key()["files"] == 2

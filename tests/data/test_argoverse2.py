@@ -160,6 +160,11 @@ def test_folder_forms_registry_and_cache_key(scenario_dir: Path, tmp_path: Path)
     parquet, _ = _copy(scenario_dir, tmp_path)
     copy_key = Argoverse2(tmp_path).cache_key()
     os.utime(parquet, ns=(7, 7))
+    assert Argoverse2(tmp_path).cache_key()["fingerprint"] == copy_key["fingerprint"]
+    data = bytearray(parquet.read_bytes())
+    data[len(data) // 2] ^= 0xFF  # same size, one byte changed, the old times restored
+    parquet.write_bytes(bytes(data))
+    os.utime(parquet, ns=(7, 7))
     assert Argoverse2(tmp_path).cache_key()["fingerprint"] != copy_key["fingerprint"]
     assert Argoverse2(tmp_path, turn_threshold_deg=45).cache_key() != copy_key
     (tmp_path / "empty").mkdir()

@@ -132,9 +132,9 @@ def test_map_oracle_needs_a_lane_graph() -> None:
 
 
 def test_map_oracle_on_argoverse2() -> None:
-    from fokd_pyg.data.source import shared_data_dir
+    from fokd_pyg.data.source import data_root
 
-    data = shared_data_dir()
+    data = data_root()
     folder = None if data is None else data / "argoverse2" / "motion_forecasting"
     if folder is None or not folder.is_dir():
         pytest.skip("Argoverse 2 fixture not found in ../shared/data")

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from fokd_pyg.data.source import shared_data_dir
+from fokd_pyg.data.source import data_root
 from fokd_pyg.data.stats import (
     format_stats,
     has_lane_graph,
@@ -122,7 +122,7 @@ def test_has_lane_graph_needs_links_between_lanes() -> None:
 
 
 def test_av1_mini_constant_velocity_matches_the_reference() -> None:
-    data = shared_data_dir()
+    data = data_root()
     if data is None or not (data / "argoverse1_mini" / "val.npz").is_file():
         pytest.skip("Argoverse 1 mini not found in ../shared/data")
     pytest.importorskip("fokd_pyg.data.argoverse1")

@@ -10,11 +10,11 @@ from typing import Any
 import pytest
 import torch
 
-from fokd_pyg.checkpoint import load_checkpoint
 from fokd_pyg.distill.run import DistillOptions, distill
-from fokd_pyg.experiment import VARIANTS
 from fokd_pyg.nn.registry import build_backbone
-from fokd_pyg.train import TrainConfig, train
+from fokd_pyg.training import TrainConfig, train
+from fokd_pyg.training.checkpoint import load_checkpoint
+from fokd_pyg.training.experiment import VARIANTS
 
 
 def _train_teacher(
@@ -38,7 +38,7 @@ def _train_teacher(
 @pytest.mark.parametrize(
     ("backbone", "kwargs", "lambdas"),
     [
-        ("track-mlp", {"embed_dim": 16}, (10.0, 1.0)),  # HiVT presets by default
+        ("track-mlp", {"embed_dim": 16}, (10.0, 1.0)),  # TrackMLP declares the HiVT weights
         ("vectornet", {"embed_dim": 16}, (1.0, 50.0)),  # the paper's VectorNet weights
     ],
 )

@@ -4,28 +4,32 @@ from __future__ import annotations
 
 import os
 import random
-import tempfile
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import torch
+from torch import nn
 
-__all__ = ["load_checkpoint", "rng_state", "save_checkpoint", "set_rng_state"]
+from fokd_pyg.files import atomic_write
+from fokd_pyg.training.config import TrainConfig
+from fokd_pyg.training.setup import build_model
+
+__all__ = [
+    "load_checkpoint",
+    "load_trained",
+    "rng_state",
+    "save_checkpoint",
+    "set_rng_state",
+    "trained_config",
+]
 
 
 def save_checkpoint(path: str | os.PathLike[str], payload: dict[str, Any]) -> Path:
-    """Write ``payload`` to ``path`` via a temp file in the same folder and a rename."""
+    """Write ``payload`` to ``path`` atomically (:func:`fokd_pyg.files.atomic_write`)."""
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    os.close(fd)
-    try:
-        torch.save(payload, tmp)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    with atomic_write(path) as f:
+        torch.save(payload, f)
     return path
 
 
@@ -60,3 +64,24 @@ def set_rng_state(state: dict[str, Any]) -> None:
     random.setstate(state["python"])
     if "cuda" in state and torch.cuda.is_available():
         torch.cuda.set_rng_state_all(state["cuda"])
+
+
+def _config_of(ckpt: dict[str, Any]) -> TrainConfig:
+    known = set(TrainConfig.__dataclass_fields__)
+    return TrainConfig(**{k: v for k, v in ckpt["config"].items() if k in known})
+
+
+def trained_config(path: str | os.PathLike[str]) -> TrainConfig:
+    """The config a checkpoint was trained with."""
+    return _config_of(load_checkpoint(path))
+
+
+def load_trained(
+    path: str | os.PathLike[str], device: str = "cpu"
+) -> tuple[nn.Module, TrainConfig]:
+    """The trained network of a checkpoint (for a distilled run: the student) and its config."""
+    ckpt = load_checkpoint(path)
+    config = _config_of(ckpt)
+    model = build_model(config)
+    model.load_state_dict(ckpt["model"])
+    return model.to(device).eval(), config

@@ -7,7 +7,7 @@ from pathlib import Path
 import pytest
 import torch
 
-from fokd_pyg.checkpoint import load_checkpoint, rng_state, save_checkpoint, set_rng_state
+from fokd_pyg.training.checkpoint import load_checkpoint, rng_state, save_checkpoint, set_rng_state
 
 
 def test_round_trip_and_no_temp_files(tmp_path: Path) -> None:

@@ -15,10 +15,12 @@ from typing import Any
 import torch
 from torch_geometric.loader import DataLoader
 
-from fokd_pyg.checkpoint import load_checkpoint
 from fokd_pyg.distill.run import DistillOptions, distill, distilled_run_config
 from fokd_pyg.evaluate import evaluate
-from fokd_pyg.train import TrainConfig, load_dataset, load_trained, train
+from fokd_pyg.training.checkpoint import load_checkpoint, load_trained
+from fokd_pyg.training.config import RUN_DEFINING_FIELDS, TrainConfig
+from fokd_pyg.training.loop import train
+from fokd_pyg.training.setup import load_dataset
 
 __all__ = [
     "ABLATIONS",
@@ -102,13 +104,6 @@ def weights_tag(distill_options: dict[str, Any] | None) -> str:
 
 
 _DISTILL_DEFAULTS = {f.name: f.default for f in fields(DistillOptions) if f.default is not MISSING}
-
-#: Config fields that change what a run trains (others: paths, threads, logging).
-RUN_DEFINING_FIELDS = (
-    "backbone", "input", "data", "epochs", "batch_size", "lr", "weight_decay", "num_modes",
-    "seed", "limit", "radius", "proxy_stride", "shuffle", "model_kwargs", "distill",
-    "init_from",
-)  # fmt: skip
 
 
 def reusable_run(out: Path, config: TrainConfig) -> str | None:

@@ -6,7 +6,7 @@ import pytest
 import torch
 
 from fokd_pyg.nn.registry import build_backbone
-from fokd_pyg.warm_start import warm_start
+from fokd_pyg.training.warm_start import warm_start
 
 
 def test_vectornet_student_takes_every_shared_tensor_and_keeps_its_own_branch() -> None:

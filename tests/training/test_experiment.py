@@ -7,8 +7,9 @@ from pathlib import Path
 
 import pytest
 
-from fokd_pyg.checkpoint import load_checkpoint, save_checkpoint
-from fokd_pyg.experiment import (
+from fokd_pyg.training import TrainConfig, train
+from fokd_pyg.training.checkpoint import load_checkpoint, save_checkpoint
+from fokd_pyg.training.experiment import (
     compare,
     gap_closed,
     reusable_run,
@@ -16,7 +17,6 @@ from fokd_pyg.experiment import (
     train_teachers,
     weights_tag,
 )
-from fokd_pyg.train import TrainConfig, train
 
 VAL = "synthetic:scenes=6,seed=1000"
 

@@ -12,9 +12,9 @@ from pathlib import Path
 import pytest
 import torch
 
-import fokd_pyg.train as train_module
-from fokd_pyg.checkpoint import load_checkpoint
-from fokd_pyg.train import TrainConfig, load_trained, train
+import fokd_pyg.training.loop as train_module
+from fokd_pyg.training import TrainConfig, load_trained, train
+from fokd_pyg.training.checkpoint import load_checkpoint
 
 SceneFolder = Callable[..., str]
 
@@ -131,8 +131,9 @@ def test_two_process_ddp_equals_one_process(tmp_path: Path, scene_folder: SceneF
     # dropout off: the two runs draw different dropout masks otherwise
     common += ["--model-kwargs", json.dumps({"dropout": 0.0, "embed_dim": 16})]
     _cli([*common, "--out", str(tmp_path / "one"), "--batch-size", "8"], env)
-    launcher = [sys.executable, "-m", "torch.distributed.run", "--nproc_per_node", "2",
-                "--master_port", "29517", "-m"]  # fmt: skip
+    # --standalone: a local rendezvous on a free port (no fixed port to collide on)
+    launcher = [sys.executable, "-m", "torch.distributed.run", "--standalone",
+                "--nproc_per_node", "2", "-m"]  # fmt: skip
     _cli([*common, "--out", str(tmp_path / "two"), "--batch-size", "4"], env, launcher)
     one = load_checkpoint(tmp_path / "one" / "last.pt")
     two = load_checkpoint(tmp_path / "two" / "last.pt")

@@ -7,7 +7,7 @@ import math
 import torch
 from torch import nn
 
-from fokd_pyg.optim import build_optimizer, decay_groups
+from fokd_pyg.training.optim import build_optimizer, decay_groups
 
 
 class _Net(nn.Module):

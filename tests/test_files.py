@@ -8,7 +8,7 @@ from pathlib import Path
 
 import pytest
 
-from fokd_pyg.locks import exclusive_lock
+from fokd_pyg.files import exclusive_lock
 
 
 def test_a_second_holder_says_it_waits_and_enters_after_release(

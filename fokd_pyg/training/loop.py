@@ -17,157 +17,37 @@ averaged, validation metrics are reduced over all processes, and rank 0 writes t
 from __future__ import annotations
 
 import json
-import os
-import random
 import time
 from collections.abc import Callable
 from contextlib import nullcontext
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict
 from pathlib import Path
 from typing import Any
 
-import numpy as np
 import torch
 import torch.distributed as dist
 from torch import nn
-from torch.utils.data import DistributedSampler, Subset
+from torch.utils.data import DistributedSampler
 from torch_geometric.loader import DataLoader
 from tqdm.auto import tqdm
 
-from fokd_pyg.checkpoint import load_checkpoint, rng_state, save_checkpoint, set_rng_state
-from fokd_pyg.data.dataset import SceneGraphDataset
-from fokd_pyg.data.registry import open_source
 from fokd_pyg.evaluate import evaluate
-from fokd_pyg.locks import exclusive_lock
-from fokd_pyg.nn.registry import build_backbone
-from fokd_pyg.objective import PredictionObjective, predictor_of
-from fokd_pyg.optim import build_optimizer
-from fokd_pyg.warm_start import warm_start
+from fokd_pyg.files import exclusive_lock
+from fokd_pyg.training.checkpoint import (
+    load_checkpoint,
+    load_trained,
+    rng_state,
+    save_checkpoint,
+    set_rng_state,
+)
+from fokd_pyg.training.config import TrainConfig
+from fokd_pyg.training.distributed import Ranks, ShardedEval, mean_logs
+from fokd_pyg.training.objective import PredictionObjective, predictor_of
+from fokd_pyg.training.optim import build_optimizer
+from fokd_pyg.training.setup import build_model, load_dataset, seed_everything
+from fokd_pyg.training.warm_start import warm_start
 
-__all__ = [
-    "TrainConfig",
-    "build_model",
-    "load_dataset",
-    "load_trained",
-    "train",
-    "trained_config",
-]
-
-
-@dataclass
-class TrainConfig:
-    """Everything a run depends on (saved in every checkpoint).
-
-    ``init_from``: a checkpoint whose network starts this (plain, not distilled) run
-    wherever ``state_dict`` key and shape agree (:func:`fokd_pyg.warm_start.warm_start`);
-    None: fresh initialisation.
-    """
-
-    backbone: str = "hivt-64"
-    input: str = "map"
-    data: str = "synthetic"
-    val_data: str | None = None
-    out: str = "runs/train"
-    epochs: int = 64
-    batch_size: int = 32
-    lr: float = 5e-4
-    weight_decay: float = 1e-4
-    num_modes: int = 6
-    seed: int = 0
-    device: str = "cpu"
-    limit: int | None = None
-    val_limit: int | None = None
-    cache_dir: str = ".cache/fokd"
-    preprocess_workers: int = 0
-    radius: float = 50.0
-    proxy_stride: int = 1
-    threads: int | None = None
-    progress: bool = True
-    shuffle: bool = True
-    model_kwargs: dict[str, Any] = field(default_factory=dict)
-    distill: dict[str, Any] | None = None
-    init_from: str | None = None
-
-
-def seed_everything(seed: int) -> None:
-    random.seed(seed)
-    np.random.seed(seed)
-    torch.manual_seed(seed)
-
-
-def build_model(config: TrainConfig, input: str | None = None) -> nn.Module:
-    """The backbone of ``config`` (``input`` overrides ``config.input``)."""
-    return build_backbone(
-        config.backbone,
-        input or config.input,
-        num_modes=config.num_modes,
-        **config.model_kwargs,
-    )
-
-
-def load_dataset(
-    spec: str, config: TrainConfig, limit: int | None = None, progress: bool = True
-) -> Any:
-    """The cached graph dataset of source ``spec`` (first ``limit`` scenes when given)."""
-    source = open_source(spec)
-    graph_kwargs = {"radius": config.radius, "proxy_stride": config.proxy_stride}
-    dataset = SceneGraphDataset(
-        source,
-        config.cache_dir,
-        graph_kwargs,
-        workers=config.preprocess_workers,
-        progress=progress,
-    )
-    if limit is not None:
-        dataset = Subset(dataset, range(min(limit, len(dataset))))
-    return dataset
-
-
-class _Ranks:
-    """The process group of this run (a single process when not under torchrun)."""
-
-    def __init__(self, device: str) -> None:
-        self.world = int(os.environ.get("WORLD_SIZE", "1"))
-        self.rank = int(os.environ.get("RANK", "0"))
-        self.local_rank = int(os.environ.get("LOCAL_RANK", "0"))
-        self.device = torch.device(device)
-        if self.device.type == "cuda":
-            if not torch.cuda.is_available():
-                raise RuntimeError("--device cuda given but CUDA is not available")
-            self.device = torch.device("cuda", self.local_rank)
-            torch.cuda.set_device(self.device)
-        self.owns_group = self.world > 1 and not dist.is_initialized()
-        if self.owns_group:
-            dist.init_process_group("nccl" if self.device.type == "cuda" else "gloo")
-
-    @property
-    def main(self) -> bool:
-        return self.rank == 0
-
-    def close(self) -> None:
-        if self.owns_group:
-            dist.destroy_process_group()
-
-
-class _ShardedEval(torch.utils.data.Sampler):
-    """Indices ``rank, rank + world, ...`` without padding (exact reduced metrics)."""
-
-    def __init__(self, size: int, rank: int, world: int) -> None:
-        self.indices = list(range(rank, size, world))
-
-    def __iter__(self):  # type: ignore[override]
-        return iter(self.indices)
-
-    def __len__(self) -> int:
-        return len(self.indices)
-
-
-def _mean_logs(sums: dict[str, float], count: int, ranks: _Ranks) -> dict[str, float]:
-    keys = sorted(sums)
-    values = torch.tensor([sums[k] for k in keys] + [float(count)], dtype=torch.float64)
-    if ranks.world > 1:
-        dist.all_reduce(values)
-    return {f"train/{k}": float(v / values[-1]) for k, v in zip(keys, values[:-1])}
+__all__ = ["train"]
 
 
 def train(
@@ -187,7 +67,7 @@ def train(
     """
     if config.threads:
         torch.set_num_threads(config.threads)
-    ranks = _Ranks(config.device)
+    ranks = Ranks(config.device)
     try:
         # one process per run folder: a second one waits (a comparison's student job
         # may target a folder that a command-line run is still training)
@@ -209,7 +89,7 @@ def _train(
     config: TrainConfig,
     objective_factory: Callable[[TrainConfig, Any], nn.Module] | None,
     resume: bool,
-    ranks: _Ranks,
+    ranks: Ranks,
 ) -> dict[str, Any]:
     out = Path(config.out)
     seed_everything(config.seed)
@@ -256,7 +136,7 @@ def _train(
     loader = DataLoader(train_set, batch_size=config.batch_size, sampler=sampler)
     val_loader = None
     if val_set is not None:
-        val_sampler = _ShardedEval(len(val_set), ranks.rank, ranks.world)
+        val_sampler = ShardedEval(len(val_set), ranks.rank, ranks.world)
         val_loader = DataLoader(val_set, batch_size=config.batch_size, sampler=val_sampler)
     if ranks.main:
         out.mkdir(parents=True, exist_ok=True)
@@ -279,7 +159,7 @@ def _train(
             bar.set_postfix(loss=f"{sums['loss'] / count:.3f}")
         lr = optimizer.param_groups[0]["lr"]
         scheduler.step()
-        record = {"epoch": epoch, "lr": lr, **_mean_logs(sums, max(count, 1), ranks)}
+        record = {"epoch": epoch, "lr": lr, **mean_logs(sums, max(count, 1), ranks)}
         if val_loader is not None:
             metrics = evaluate(predictor_of(trained), val_loader, device=ranks.device)
             record.update({f"val/{k}": v for k, v in metrics.items()})
@@ -308,24 +188,3 @@ def _train(
                 shown = {k: round(v, 4) for k, v in record.items() if isinstance(v, float)}
                 tqdm.write(f"epoch {epoch + 1}: {shown}")
     return record
-
-
-def _config_of(ckpt: dict[str, Any]) -> TrainConfig:
-    known = set(TrainConfig.__dataclass_fields__)
-    return TrainConfig(**{k: v for k, v in ckpt["config"].items() if k in known})
-
-
-def trained_config(path: str | os.PathLike[str]) -> TrainConfig:
-    """The config a checkpoint was trained with."""
-    return _config_of(load_checkpoint(path))
-
-
-def load_trained(
-    path: str | os.PathLike[str], device: str = "cpu"
-) -> tuple[nn.Module, TrainConfig]:
-    """The trained network of a checkpoint (for a distilled run: the student) and its config."""
-    ckpt = load_checkpoint(path)
-    config = _config_of(ckpt)
-    model = build_model(config)
-    model.load_state_dict(ckpt["model"])
-    return model.to(device).eval(), config

@@ -1,0 +1,52 @@
+"""What a run is built from: seeded generators, its backbone and its cached datasets."""
+
+from __future__ import annotations
+
+import random
+from typing import Any
+
+import numpy as np
+import torch
+from torch import nn
+from torch.utils.data import Subset
+
+from fokd_pyg.data.dataset import SceneGraphDataset
+from fokd_pyg.data.registry import open_source
+from fokd_pyg.nn.registry import build_backbone
+from fokd_pyg.training.config import TrainConfig
+
+__all__ = ["build_model", "load_dataset", "seed_everything"]
+
+
+def seed_everything(seed: int) -> None:
+    random.seed(seed)
+    np.random.seed(seed)
+    torch.manual_seed(seed)
+
+
+def build_model(config: TrainConfig, input: str | None = None) -> nn.Module:
+    """The backbone of ``config`` (``input`` overrides ``config.input``)."""
+    return build_backbone(
+        config.backbone,
+        input or config.input,
+        num_modes=config.num_modes,
+        **config.model_kwargs,
+    )
+
+
+def load_dataset(
+    spec: str, config: TrainConfig, limit: int | None = None, progress: bool = True
+) -> Any:
+    """The cached graph dataset of source ``spec`` (first ``limit`` scenes when given)."""
+    source = open_source(spec)
+    graph_kwargs = {"radius": config.radius, "proxy_stride": config.proxy_stride}
+    dataset = SceneGraphDataset(
+        source,
+        config.cache_dir,
+        graph_kwargs,
+        workers=config.preprocess_workers,
+        progress=progress,
+    )
+    if limit is not None:
+        dataset = Subset(dataset, range(min(limit, len(dataset))))
+    return dataset
