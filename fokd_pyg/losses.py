@@ -47,7 +47,7 @@ __all__ = [
     "DISTRIBUTIONS",
     "agent_frame_targets",
     "training_targets",
-    "best_mode",
+    "min_l2_mode",
     "gaussian_nll",
     "kd_element_nll",
     "laplace_nll",
@@ -124,7 +124,7 @@ def kd_element_nll(diff: Tensor, scale: Tensor, distribution: str) -> Tensor:
     )
 
 
-def best_mode(loc: Tensor, y: Tensor, valid: Tensor) -> tuple[Tensor, Tensor]:
+def min_l2_mode(loc: Tensor, y: Tensor, valid: Tensor) -> tuple[Tensor, Tensor]:
     """Winner-takes-all mode per agent.
 
     Args:
@@ -179,7 +179,7 @@ def prediction_loss(
         raise ValueError(f"scale has shape {list(scale.shape)}, loc {list(loc.shape)}")
     if pi.shape != loc.shape[:2]:
         raise ValueError(f"pi has shape {list(pi.shape)}, expected {list(loc.shape[:2])}")
-    index, l2 = best_mode(loc, y, valid)
+    index, l2 = min_l2_mode(loc, y, valid)
     rows = torch.arange(loc.shape[0], device=loc.device)
     best_loc, best_scale = loc[rows, index], scale[rows, index]  # [N, T, 2]
     element = nll(distribution, best_loc[valid], best_scale[valid], y[valid], eps)  # [V, 2]

@@ -29,7 +29,7 @@ from fokd_pyg.shapes import check_modes_and_target
 
 __all__ = [
     "ForecastMetrics",
-    "best_mode",
+    "min_fde_mode",
     "brier_min_fde",
     "final_errors",
     "is_missed",
@@ -58,7 +58,7 @@ def final_errors(pred: Tensor, target: Tensor) -> Tensor:
     return torch.linalg.vector_norm(pred[:, :, -1] - target[:, None, -1], dim=-1)
 
 
-def best_mode(pred: Tensor, target: Tensor) -> Tensor:
+def min_fde_mode(pred: Tensor, target: Tensor) -> Tensor:
     """Index ``[B]`` (long) of the mode with the smallest FDE (first one on ties)."""
     return final_errors(pred, target).argmin(dim=-1)
 
@@ -75,7 +75,7 @@ def min_fde(pred: Tensor, target: Tensor) -> Tensor:
 def min_ade(pred: Tensor, target: Tensor) -> Tensor:
     """minADE ``[B]``: ADE (mean L2 over the steps) of the minimum-FDE mode."""
     ade = torch.linalg.vector_norm(pred - target[:, None], dim=-1).mean(dim=-1)
-    return _take(ade, best_mode(pred, target))
+    return _take(ade, min_fde_mode(pred, target))
 
 
 def is_missed(pred: Tensor, target: Tensor, threshold: float = 2.0) -> Tensor:

@@ -11,10 +11,10 @@ import torch.nn.functional as F
 
 from fokd_pyg.losses import (
     agent_frame_targets,
-    best_mode,
     gaussian_nll,
     kd_element_nll,
     laplace_nll,
+    min_l2_mode,
     prediction_loss,
     soft_target_cross_entropy,
 )
@@ -30,17 +30,17 @@ def _two_mode_case() -> tuple[dict[str, torch.Tensor], torch.Tensor, torch.Tenso
 
 def test_best_mode_sums_l2_over_valid_steps() -> None:
     out, y, valid = _two_mode_case()
-    index, l2 = best_mode(out["loc"], y, valid)
+    index, l2 = min_l2_mode(out["loc"], y, valid)
     assert index.tolist() == [1]
     assert l2.tolist() == [[3.0, 1.0]]
     # Masking the second step: mode 0 errs by 1, mode 1 by 0.
-    index, l2 = best_mode(out["loc"], y, torch.tensor([[True, False]]))
+    index, l2 = min_l2_mode(out["loc"], y, torch.tensor([[True, False]]))
     assert l2.tolist() == [[1.0, 0.0]]
 
 
 def test_best_mode_takes_the_first_on_ties() -> None:
     loc = torch.zeros(1, 3, 1, 2)
-    index, _ = best_mode(loc, torch.ones(1, 1, 2), torch.ones(1, 1, dtype=torch.bool))
+    index, _ = min_l2_mode(loc, torch.ones(1, 1, 2), torch.ones(1, 1, dtype=torch.bool))
     assert index.tolist() == [0]
 
 

@@ -14,12 +14,12 @@ import torch
 
 from fokd_pyg.metrics import (
     ForecastMetrics,
-    best_mode,
     brier_min_fde,
     final_errors,
     is_missed,
     min_ade,
     min_fde,
+    min_fde_mode,
     top_k_modes,
 )
 
@@ -47,7 +47,7 @@ def hand_case() -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
 def test_hand_computed_per_agent() -> None:
     pred, target, prob = hand_case()
     assert torch.allclose(final_errors(pred, target), torch.tensor([[3.0, 1.0], [5.0, 2.5]]))
-    assert best_mode(pred, target).tolist() == [1, 1]
+    assert min_fde_mode(pred, target).tolist() == [1, 1]
     assert torch.allclose(min_fde(pred, target), torch.tensor([1.0, 2.5]))
     assert torch.allclose(min_ade(pred, target), torch.tensor([2.5, 1.25]))
     assert is_missed(pred, target).tolist() == [False, True]

@@ -10,22 +10,14 @@
 
 from __future__ import annotations
 
-from fokd_pyg.distill.distiller import DEFAULT_FEATURE_TAPS, Distiller, TeacherOutputs
+from fokd_pyg.distill.distiller import Distiller, TeacherOutputs
 from fokd_pyg.distill.feature import FeatureDistillation, Projector, VarianceHead
 from fokd_pyg.distill.output import AdjustedScaleHead, OutputDistillation
-from fokd_pyg.distill.schedule import (
-    Constant,
-    Schedule,
-    StepDecay,
-    hivt_defaults,
-    parse_schedule,
-    vectornet_defaults,
-)
+from fokd_pyg.distill.schedule import Constant, Schedule, StepDecay, parse_schedule
 
 __all__ = [
     "AdjustedScaleHead",
     "Constant",
-    "DEFAULT_FEATURE_TAPS",
     "Distiller",
     "FeatureDistillation",
     "OutputDistillation",
@@ -34,7 +26,5 @@ __all__ = [
     "StepDecay",
     "TeacherOutputs",
     "VarianceHead",
-    "hivt_defaults",
     "parse_schedule",
-    "vectornet_defaults",
 ]

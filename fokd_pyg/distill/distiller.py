@@ -8,13 +8,14 @@
 * ``L_OKD`` is the output KD loss, regression + mode cross-entropy
   (:class:`~fokd_pyg.distill.output.OutputDistillation`).
 
-Backbone contract (nothing here knows a backbone): ``model(batch) -> dict`` with
-``loc``/``scale`` ``[N, K, T, 2]`` and ``pi`` ``[N, K]``; a class attribute
-``output_distribution`` (``"laplace"`` / ``"gaussian"``); :class:`~fokd_pyg.nn.taps.Tap` s
-named after the features to distil (student and teacher tap the same names), and on the
-student a ``decoder_hidden`` tap (``[N, K, D]``, ``[K, N, D]`` with ``decoder_mode_dim=0``,
-or ``[N, D]``) for the adjusted-scale head. Targets come from ``student.targets(batch)``
-when the student defines it, else :func:`fokd_pyg.losses.agent_frame_targets`.
+Nothing here knows a backbone: the models follow the contract of
+:mod:`fokd_pyg.nn.contract` (output ``loc`` / ``scale`` ``[N, K, T, 2]`` and ``pi``
+``[N, K]``, ``output_distribution``, ``distill_taps``, ``decoder_hidden_tap``,
+``paper_schedules``), and every default below comes from the teacher's declaration
+(from the student's when a cache replaces the teacher). The student's decoder hidden
+tap is ``[N, K, D]`` (``[K, N, D]`` with ``decoder_mode_dim=0``) or ``[N, D]``. Targets
+come from ``student.targets(batch)`` when the student defines it, else
+:func:`fokd_pyg.losses.agent_frame_targets`.
 
 One batch carries ``lane`` and ``proxy`` nodes: the teacher reads the lanes, the student
 the proxies. The teacher is frozen (``requires_grad_(False)``), stays in eval mode
@@ -26,7 +27,7 @@ The training-only modules (projectors, variance heads, adjusted-scale head) live
 ``distiller.feature_kd`` / ``distiller.output_kd``; :meth:`Distiller.export_student`
 returns the bare student, whose ``state_dict`` is exactly a mapless model's.
 
-A Distiller is a training objective (:mod:`fokd_pyg.objective`): ``forward(batch, epoch)``
+A Distiller is a training objective (:mod:`fokd_pyg.training.objective`): ``forward(batch, epoch)``
 returns named scalar losses, which the training loop averages per epoch into its log;
 ``predictor`` is the student.
 """
@@ -46,20 +47,26 @@ from fokd_pyg.distill.schedule import Schedule, parse_schedule
 from fokd_pyg.losses import prediction_loss, training_targets
 from fokd_pyg.nn.taps import TapRecorder, find_taps
 
-__all__ = ["DEFAULT_FEATURE_TAPS", "Distiller", "TeacherOutputs"]
-
-#: HiVT's distilled features.
-DEFAULT_FEATURE_TAPS: tuple[str, ...] = ("agent", "map", "fusion", "global")
+__all__ = ["Distiller", "TeacherOutputs", "declared"]
 
 #: ``{"taps": {name: TapRecord}, "out": {"loc": ..., "scale": ..., "pi": ...}}``.
 TeacherOutputs = dict[str, Any]
 
 
+def declared(model: nn.Module, field: str, role: str) -> Any:
+    """The contract field ``field`` of ``model`` (:mod:`fokd_pyg.nn.contract`); ``role``
+    (teacher / student) names the model in the error when it declares none."""
+    value = getattr(model, field, None)
+    if value is None:
+        raise AttributeError(
+            f"the {role} ({type(model).__name__}) declares no {field}: a backbone must follow "
+            "fokd_pyg.nn.contract"
+        )
+    return value
+
+
 def _distribution(model: nn.Module, role: str) -> str:
-    dist = getattr(model, "output_distribution", None)
-    if dist is None:
-        raise AttributeError(f"{role} {type(model).__name__} declares no output_distribution")
-    return str(dist)
+    return str(declared(model, "output_distribution", role))
 
 
 def _require_taps(model: nn.Module, role: str, names: Sequence[str]) -> None:
@@ -88,8 +95,9 @@ class Distiller(nn.Module):
         feature_kd: Use the feature KD term.
         output_kd: Use the output KD term.
         variational: Gaussian-NLL feature KD with variance heads (False: plain L2).
-        lambda_fd: Weight schedule of ``L_FKD`` (a :class:`Schedule`, a number or a spec).
-        lambda_od: Weight schedule of ``L_OKD``.
+        lambda_fd: Weight schedule of ``L_FKD`` (a :class:`Schedule`, a number or a spec);
+            None: the teacher's ``paper_schedules[0]``.
+        lambda_od: Weight schedule of ``L_OKD``; None: the teacher's ``paper_schedules[1]``.
         num_samples: Teacher samples per mode and step for output KD.
         tau: Temperature of the mode cross-entropy.
         mode_kd: Include the mode cross-entropy in output KD (False: regression only).
@@ -97,7 +105,8 @@ class Distiller(nn.Module):
             ``"trajectory"`` (see :func:`~fokd_pyg.distill.mode_matching.match_teacher_modes`)
             or ``"winner"`` (see :func:`~fokd_pyg.distill.winner.winner_kd`).
         decoder_mode_dim: Mode axis of a per-mode ``decoder_hidden`` (1 or 0).
-        hidden_tap: Name of the student tap feeding the adjusted-scale head.
+        hidden_tap: Name of the student tap feeding the adjusted-scale head (None: the
+            student's ``decoder_hidden_tap``).
         teacher_distribution: Law of the teacher's modes when ``teacher`` is None.
         targets: ``batch -> (y [N, T, 2], valid [N, T])``; see the module docstring.
         projector_dim: Hidden width of the projectors.
@@ -118,14 +127,14 @@ class Distiller(nn.Module):
         feature_kd: bool = True,
         output_kd: bool = True,
         variational: bool = True,
-        lambda_fd: Schedule | str | float = "hivt-fd",
-        lambda_od: Schedule | str | float = "hivt-od",
+        lambda_fd: Schedule | str | float | None = None,
+        lambda_od: Schedule | str | float | None = None,
         num_samples: int = 1,
         tau: float = 0.5,
         mode_kd: bool = True,
         mode_matching: str = "index",
         decoder_mode_dim: int = 1,
-        hidden_tap: str = "decoder_hidden",
+        hidden_tap: str | None = None,
         teacher_distribution: str | None = None,
         targets: Callable[[Any], tuple[Tensor, Tensor]] | None = None,
         projector_dim: int | None = None,
@@ -136,10 +145,12 @@ class Distiller(nn.Module):
         self.student = student
         self.teacher = teacher
         self.feature_taps: tuple[str, ...] = tuple(feature_dims) if feature_kd else ()
-        self.hidden_tap = hidden_tap
+        self.hidden_tap: str = hidden_tap or declared(student, "decoder_hidden_tap", "student")
         self.use_output_kd = output_kd
-        self.lambda_fd = parse_schedule(lambda_fd)
-        self.lambda_od = parse_schedule(lambda_od)
+        reference, role = (teacher, "teacher") if teacher is not None else (student, "student")
+        paper_fd, paper_od = declared(reference, "paper_schedules", role)
+        self.lambda_fd = parse_schedule(paper_fd if lambda_fd is None else lambda_fd)
+        self.lambda_od = parse_schedule(paper_od if lambda_od is None else lambda_od)
         self.student_distribution = _distribution(student, "student")
         if teacher is not None:
             self.teacher_distribution = _distribution(teacher, "teacher")
@@ -150,7 +161,9 @@ class Distiller(nn.Module):
             raise ValueError("without a teacher, give teacher_distribution")
         else:
             self.teacher_distribution = teacher_distribution
-        _require_taps(student, "student", self.feature_taps + ((hidden_tap,) if output_kd else ()))
+        _require_taps(
+            student, "student", self.feature_taps + ((self.hidden_tap,) if output_kd else ())
+        )
         # A projected tap that is not distilled is ignored (the default names "map"), but
         # one the student does not even have is a typo.
         _require_taps(student, "student", [n for n in projected_taps if n not in feature_dims])
@@ -197,16 +210,21 @@ class Distiller(nn.Module):
         teacher: nn.Module,
         student: nn.Module,
         batch: Any,
-        feature_taps: Sequence[str] = DEFAULT_FEATURE_TAPS,
+        feature_taps: Sequence[str] | None = None,
         **kwargs: Any,
     ) -> Distiller:
         """Build with the tap widths read from one dry forward of both models on ``batch``.
 
-        ``kwargs`` go to the constructor (``feature_dims``, ``hidden_dim``,
-        ``future_steps`` and ``num_modes`` are inferred).
+        ``feature_taps`` None distils the teacher's ``distill_taps``. ``kwargs`` go to the
+        constructor (``feature_dims``, ``hidden_dim``, ``future_steps`` and ``num_modes``
+        are inferred).
         """
         output_kd = kwargs.get("output_kd", True)
-        hidden_tap = kwargs.get("hidden_tap", "decoder_hidden")
+        if kwargs.get("hidden_tap") is None:
+            kwargs["hidden_tap"] = declared(student, "decoder_hidden_tap", "student")
+        hidden_tap = kwargs["hidden_tap"]
+        if feature_taps is None:
+            feature_taps = declared(teacher, "distill_taps", "teacher")
         names = list(feature_taps) if kwargs.get("feature_kd", True) else []
         _require_taps(teacher, "teacher", names)
         _require_taps(student, "student", names + ([hidden_tap] if output_kd else []))

@@ -10,8 +10,10 @@ Spec strings (for the command line, and what :meth:`Schedule.spec` writes back):
 * ``"10"``: constant 10;
 * ``"10,0.1@10"``: 10, then 0.1 from epoch 10 on;
 * ``"1,0.1@10,0.01@20,0.001@40"``: several steps (milestones strictly increasing);
-* ``"10@0,0.1@10"``: the first value may carry an explicit ``@0``;
-* ``"hivt-fd"``, ``"hivt-od"``, ``"vectornet-fd"``, ``"vectornet-od"``: the presets.
+* ``"10@0,0.1@10"``: the first value may carry an explicit ``@0``.
+
+Each backbone declares the paper's schedules for it as such specs
+(``paper_schedules``, :mod:`fokd_pyg.nn.contract`).
 """
 
 from __future__ import annotations
@@ -23,12 +25,9 @@ from typing import Protocol, runtime_checkable
 
 __all__ = [
     "Constant",
-    "PRESETS",
     "Schedule",
     "StepDecay",
-    "hivt_defaults",
     "parse_schedule",
-    "vectornet_defaults",
 ]
 
 
@@ -144,32 +143,6 @@ class StepDecay:
         return hash(("StepDecay", self.milestones, self.values))
 
 
-def hivt_defaults() -> tuple[StepDecay, StepDecay]:
-    """The paper's HiVT weights ``(lambda_fd, lambda_od)``.
-
-    ``lambda_fd``: 10, then 0.1 from epoch 10. ``lambda_od``: 1, divided by 10 at epochs
-    10, 20 and 40.
-    """
-    return StepDecay(10.0, [10], values=[0.1]), StepDecay(1.0, [10, 20, 40], factor=0.1)
-
-
-def vectornet_defaults() -> tuple[StepDecay, StepDecay]:
-    """The paper's VectorNet weights ``(lambda_fd, lambda_od)``.
-
-    ``lambda_fd`` 1 and ``lambda_od`` 50, both 0.1 from epoch 10.
-    """
-    return StepDecay(1.0, [10], values=[0.1]), StepDecay(50.0, [10], values=[0.1])
-
-
-#: Named presets accepted by :func:`parse_schedule`.
-PRESETS: dict[str, Schedule] = {
-    "hivt-fd": hivt_defaults()[0],
-    "hivt-od": hivt_defaults()[1],
-    "vectornet-fd": vectornet_defaults()[0],
-    "vectornet-od": vectornet_defaults()[1],
-}
-
-
 def _number(text: str, spec: str) -> float:
     try:
         return float(text)
@@ -190,8 +163,6 @@ def parse_schedule(spec: str | float | Schedule) -> Schedule:
     if isinstance(spec, (int, float)) and not isinstance(spec, bool):
         return Constant(spec)
     text = str(spec).strip()
-    if text in PRESETS:
-        return PRESETS[text]
     parts = [p.strip() for p in text.split(",")]
     if not text or any(not p for p in parts):
         raise ValueError(f"bad schedule {spec!r}: empty part (expected e.g. '10,0.1@10')")

@@ -7,7 +7,7 @@ modes, ``T`` future steps.
 
 * Each sample ``x [T, 2]`` of teacher mode ``j`` is paired with the student mode whose
   mean is nearest to it: the smallest L2 distance summed over the agent's valid future
-  steps (as :func:`~fokd_pyg.losses.best_mode` picks the best mode for the ground
+  steps (as :func:`~fokd_pyg.losses.min_l2_mode` picks the best mode for the ground
   truth), without gradient.
 * Regression: the NLL of the sample under that student mode with the adjusted scale
   (:func:`~fokd_pyg.losses.kd_element_nll`, as :func:`~fokd_pyg.distill.output.regression_kd`),

@@ -1,8 +1,8 @@
 """Backbone registry: ``fokd train --backbone NAME`` and checkpoints name models here.
 
 Each entry builds the map-based (``input="map"``, the teacher) or the mapless
-(``input="mapless"``, the student) variant of one architecture. Models follow the output
-protocol of :mod:`fokd_pyg.losses` and expose named :class:`~fokd_pyg.nn.taps.Tap` s.
+(``input="mapless"``, the student) variant of one architecture. Every model built here is
+checked against the backbone contract (:mod:`fokd_pyg.nn.contract`).
 """
 
 from __future__ import annotations
@@ -13,7 +13,16 @@ from typing import Any
 
 from torch import nn
 
-__all__ = ["BACKBONES", "BackboneSpec", "build_backbone"]
+from fokd_pyg.nn.contract import BackboneContractError, check_backbone
+
+__all__ = [
+    "BACKBONES",
+    "INPUTS",
+    "BackboneSpec",
+    "backbone_class",
+    "build_backbone",
+    "check_backbone_name",
+]
 
 INPUTS = ("map", "mapless")
 
@@ -47,16 +56,34 @@ BACKBONES: dict[str, BackboneSpec] = {
 }
 
 
+def check_backbone_name(name: str) -> BackboneSpec:
+    """The registry entry of ``name``; an unknown name is a ``ValueError`` listing them."""
+    if name not in BACKBONES:
+        raise ValueError(f"unknown backbone {name!r}; choose from {', '.join(BACKBONES)}")
+    return BACKBONES[name]
+
+
+def backbone_class(name: str) -> type[nn.Module]:
+    """The class of backbone ``name`` (its contract's class attributes, without building)."""
+    spec = check_backbone_name(name)
+    return getattr(importlib.import_module(spec.module), spec.cls)
+
+
 def build_backbone(name: str, input: str = "map", **overrides: Any) -> nn.Module:
     """Instantiate backbone ``name`` with map (``"map"``) or mapless (``"mapless"``) input.
 
-    ``overrides`` (e.g. ``num_modes=20``, ``dropout=0.0``) go to the constructor.
+    ``overrides`` (e.g. ``num_modes=20``, ``dropout=0.0``) go to the constructor. The model
+    is checked against the backbone contract (:func:`~fokd_pyg.nn.contract.check_backbone`).
     """
-    if name not in BACKBONES:
-        raise ValueError(f"unknown backbone {name!r}; choose from {', '.join(BACKBONES)}")
+    spec = check_backbone_name(name)
     if input not in INPUTS:
         raise ValueError(f"input must be one of {INPUTS}, got {input!r}")
-    spec = BACKBONES[name]
-    cls = getattr(importlib.import_module(spec.module), spec.cls)
     kwargs = {**spec.kwargs, spec.input_kwarg: spec.input_values[input], **overrides}
-    return cls(**kwargs)
+    model = backbone_class(name)(**kwargs)
+    wanted = input == "map"
+    if getattr(model, "requires_map", None) is not wanted:
+        raise BackboneContractError(
+            f"backbone {name!r} built with input={input!r} reports requires_map="
+            f"{getattr(model, 'requires_map', None)!r}"
+        )
+    return check_backbone(model, name)

@@ -15,6 +15,7 @@ import torch
 from torch import Tensor, nn
 from torch_geometric.nn import MessagePassing
 
+from fokd_pyg.nn.contract import Recipe
 from fokd_pyg.nn.frames import to_agent_frame
 from fokd_pyg.nn.taps import Tap
 
@@ -52,8 +53,8 @@ class TrackMLP(nn.Module):
         map_source: ``"lane"`` (map-based), ``"proxy"`` (mapless) or ``"none"``.
         embed_dim: Feature width ``D``.
         num_modes: Modes ``K``.
-        num_obs: Observed steps ``T_obs``.
-        num_future: Future steps ``T_fut``.
+        historical_steps: Observed steps ``T_obs``.
+        future_steps: Future steps ``T_fut``.
         dropout: Dropout on the fused feature.
 
     Taps: ``agent``, ``map``, ``fusion`` (``[N, D]``), ``decoder_hidden`` (``[N, K, D]``),
@@ -61,31 +62,38 @@ class TrackMLP(nn.Module):
     """
 
     output_distribution = "laplace"
-    #: Taps the distiller matches by default.
     distill_taps = ("agent", "map", "fusion")
+    decoder_hidden_tap = "decoder_hidden"
+    #: Not a published model: it borrows the HiVT paper's weights.
+    paper_schedules = ("10,0.1@10", "1,0.1@10,0.01@20,0.001@40")
+    recipes = {
+        "default": Recipe(lr=5e-4, epochs=10, source="the demo's setting"),
+        "paper": Recipe(lr=5e-4, epochs=64, source="HiVT's optimiser (no paper of its own)"),
+    }
 
     def __init__(
         self,
         map_source: str = "lane",
         embed_dim: int = 32,
         num_modes: int = 6,
-        num_obs: int = 20,
-        num_future: int = 30,
+        historical_steps: int = 20,
+        future_steps: int = 30,
         dropout: float = 0.1,
     ) -> None:
         super().__init__()
         if map_source not in ("lane", "proxy", "none"):
             raise ValueError(f"map_source must be lane, proxy or none, got {map_source!r}")
         self.map_source = map_source
-        self.num_modes, self.num_future, self.embed_dim = num_modes, num_future, embed_dim
+        self.num_modes, self.future_steps, self.embed_dim = num_modes, future_steps, embed_dim
+        self.historical_steps = historical_steps
         self.history = nn.Sequential(
-            nn.Linear(2 * num_obs, embed_dim), nn.ReLU(), nn.Linear(embed_dim, embed_dim)
+            nn.Linear(2 * historical_steps, embed_dim), nn.ReLU(), nn.Linear(embed_dim, embed_dim)
         )
         self.context = _MeanContext(embed_dim) if map_source != "none" else None
         self.fuse = nn.Sequential(nn.Linear(embed_dim, embed_dim), nn.ReLU(), nn.Dropout(dropout))
         self.mode_embed = nn.Parameter(torch.randn(num_modes, embed_dim) * 0.1)
         self.hidden = nn.Sequential(nn.Linear(embed_dim, embed_dim), nn.ReLU())
-        self.head = nn.Linear(embed_dim, num_future * 4)
+        self.head = nn.Linear(embed_dim, future_steps * 4)
         self.logit = nn.Linear(embed_dim, 1)
         self.tap_agent, self.tap_map = Tap("agent"), Tap("map")
         self.tap_fusion, self.tap_decoder = Tap("fusion"), Tap("decoder_hidden")
@@ -117,7 +125,7 @@ class TrackMLP(nn.Module):
             feat = feat + self.tap_map(ctx, mask)
         fused = self.tap_fusion(feat + self.fuse(feat), mask)
         hidden = self.tap_decoder(self.hidden(fused[:, None] + self.mode_embed), mask)
-        raw = self.head(hidden).view(-1, self.num_modes, self.num_future, 4)
+        raw = self.head(hidden).view(-1, self.num_modes, self.future_steps, 4)
         loc = raw[..., :2].cumsum(dim=2)
         scale = nn.functional.elu(raw[..., 2:]) + 1.0 + 1e-3
         return {"loc": loc, "scale": scale, "pi": self.logit(hidden).squeeze(-1)}

@@ -14,11 +14,11 @@ from torch_geometric.data import Batch
 from torch_geometric.utils import scatter
 
 from fokd_pyg.distill.distiller import Distiller
-from fokd_pyg.distill.schedule import Constant, hivt_defaults
+from fokd_pyg.distill.schedule import Constant, StepDecay
 from fokd_pyg.graph import build_graph, mapless
 from fokd_pyg.nn.taps import Tap
-from fokd_pyg.objective import predictor_of
 from fokd_pyg.scene import Scene
+from fokd_pyg.training.objective import predictor_of
 
 T_OBS, T_FUT, K = 4, 3, 3
 ALL_TAPS = ("agent", "map", "fusion", "global", "decoder_hidden")
@@ -63,6 +63,9 @@ class Toy(nn.Module):
     """A minimal backbone with the output protocol and the five taps."""
 
     output_distribution = "laplace"
+    distill_taps = ("agent", "map", "fusion", "global")
+    decoder_hidden_tap = "decoder_hidden"
+    paper_schedules = ("10,0.1@10", "1,0.1@10,0.01@20,0.001@40")
 
     def __init__(
         self,
@@ -306,11 +309,21 @@ def test_output_kd_without_mode_kd_drops_only_the_cross_entropy() -> None:
     assert without["okd"] == pytest.approx(without["okd/reg"])
 
 
-def test_default_schedules_are_the_hivt_presets() -> None:
+def test_default_schedules_and_taps_are_the_teachers_declaration() -> None:
     teacher, student = _pair()
+    teacher.paper_schedules = ("3,0.5@2", "7")  # the teacher's, not the class's
     d = Distiller.from_example(teacher, student, _batch())
-    fd, od = hivt_defaults()
-    assert d.lambda_fd == fd and d.lambda_od == od
+    assert d.lambda_fd == StepDecay(3.0, [2], values=[0.5]) and d.lambda_od == Constant(7.0)
+    assert d.feature_taps == teacher.distill_taps
+    teacher.distill_taps = ("agent", "global")
+    assert Distiller.from_example(teacher, student, _batch()).feature_taps == ("agent", "global")
+
+
+def test_a_model_without_the_contract_is_refused_naming_the_field() -> None:
+    teacher, student = _pair()
+    teacher.paper_schedules = None  # type: ignore[assignment]
+    with pytest.raises(AttributeError, match="teacher .Toy. declares no paper_schedules"):
+        Distiller.from_example(teacher, student, _batch())
 
 
 def _hivt_scene(scene_id: str) -> Scene:

@@ -1,36 +1,16 @@
-"""Tests for fokd_pyg/distill/schedule.py: boundaries, presets, spec strings."""
+"""Tests for fokd_pyg/distill/schedule.py: boundaries and spec strings."""
 
 from __future__ import annotations
 
 import pytest
 
-from fokd_pyg.distill.schedule import (
-    PRESETS,
-    Constant,
-    StepDecay,
-    hivt_defaults,
-    parse_schedule,
-    vectornet_defaults,
-)
+from fokd_pyg.distill.schedule import Constant, StepDecay, parse_schedule
 
 
 def test_value_switches_at_the_milestone_epoch_index() -> None:
     s = StepDecay(10.0, [10], values=[0.1])
     assert [s(e) for e in (0, 9)] == [10.0, 10.0]  # the first ten epochs (0-9)
     assert [s(e) for e in (10, 11, 1000)] == [0.1, 0.1, 0.1]
-
-
-def test_hivt_defaults_match_the_paper() -> None:
-    fd, od = hivt_defaults()
-    assert (fd(9), fd(10)) == (10.0, 0.1)
-    assert [od(e) for e in (0, 9, 10, 19, 20, 39, 40, 63)] == pytest.approx(
-        [1.0, 1.0, 0.1, 0.1, 0.01, 0.01, 0.001, 0.001]
-    )
-
-
-def test_vectornet_defaults() -> None:
-    fd, od = vectornet_defaults()
-    assert (fd(9), fd(10), od(9), od(10)) == (1.0, 0.1, 50.0, 0.1)
 
 
 def test_factor_and_values_agree() -> None:
@@ -60,8 +40,8 @@ def test_parse_forms() -> None:
     assert parse_schedule("10@0,0.1@10") == StepDecay(10, [10], values=[0.1])
     assert parse_schedule(" 2 ") == Constant(2)
     assert parse_schedule(4) == Constant(4)
-    assert parse_schedule("hivt-od") == hivt_defaults()[1]
-    assert parse_schedule(PRESETS["vectornet-fd"]) is PRESETS["vectornet-fd"]
+    decay = StepDecay(1.0, [10], values=[0.1])
+    assert parse_schedule(decay) is decay
     assert parse_schedule(lambda epoch: 2.0 * epoch)(3) == 6.0
 
 

@@ -73,6 +73,7 @@ def batch_of(scenes: list[Scene]):
 
 def model(map_source: str = "lane", **kwargs) -> VectorNet:
     torch.manual_seed(0)
+    kwargs.setdefault("historical_steps", T_OBS)
     return VectorNet(map_source, embed_dim=32, future_steps=T_FUT, **kwargs).eval()
 
 
@@ -265,7 +266,9 @@ def test_output_protocol_and_input_untouched() -> None:
     with pytest.raises(ValueError, match="map_source"):
         VectorNet("map")
     with pytest.raises(ValueError, match="future steps"):
-        VectorNet(future_steps=T_FUT + 1)(data)
+        VectorNet(future_steps=T_FUT + 1, historical_steps=T_OBS)(data)
+    with pytest.raises(ValueError, match=r"historical_steps=20\) got agent.x with 5 observed"):
+        VectorNet(future_steps=T_FUT)(data)
 
 
 @pytest.mark.parametrize("map_source", ["lane", "proxy"])
@@ -518,7 +521,7 @@ def test_map_radius_must_be_positive() -> None:
 
 def test_focal_training_reads_only_the_focal_agents_future() -> None:
     from fokd_pyg.losses import agent_frame_targets
-    from fokd_pyg.objective import PredictionObjective
+    from fokd_pyg.training.objective import PredictionObjective
 
     data = batch_of([random_scene(30, name="a"), random_scene(31, name="b")])
     focal = data["agent"].focal_index.view(-1)

@@ -10,6 +10,7 @@ import torch.fx.experimental._config as fx_config
 from torch import Tensor, nn
 from torch_geometric.data import HeteroData
 
+from fokd_pyg.nn.contract import Recipe
 from fokd_pyg.nn.gated_attention import GatedAttention
 from fokd_pyg.nn.hivt.decoder import MLPDecoder
 from fokd_pyg.nn.hivt.global_interactor import GlobalInteractor
@@ -60,28 +61,10 @@ class HiVT(nn.Module):
       ``[N, D]``;
     * ``decoder_hidden``: the decoder's shared hidden feature ``[N, K, D]``.
 
-    Speed (same parameters, same outputs for the same weights as the official code, to
-    float rounding; checked against it with official-layout weights): the agent-agent
-    layer runs once over all ``T_obs * N`` agent-step nodes with one edge set for all
-    steps (no loop over steps); all agent-pair edges come from one vectorised all-pairs
-    set per scene, built once per forward; the attention layers are
-    :class:`~fokd_pyg.nn.gated_attention.GatedAttention` message-passing layers (queries per node,
-    keys / values / scores per edge chunk, PyG softmax, scatter aggregation); the
-    agent-map layer, with some 300 map nodes per agent, groups its edges by agent in
-    blocks of 16 and moves the key and value projections onto the agents
-    (:meth:`~fokd_pyg.nn.gated_attention.GatedAttention.blocked_attention_block`: batched matmuls
-    per block, a softmax reduced per block; the agent-agent layer, with about ten
-    neighbours per agent-step, ran 1.2x slower that way and stays per edge); the last
-    temporal layer evaluates only the CLS query; the categorical map embeddings are
-    summed per code combination and gathered once per edge; dropout draws its mask from
-    16-bit fields of 64-bit random integers (:func:`~fokd_pyg.nn.layers.keep_mask`), and
-    the training-mode temporal attention applies it with batched matmuls.
-    For inference, :meth:`compile_network` runs the network after input preparation
-    through ``torch.compile`` (one graph, dynamic shapes). For training it does not pay:
-    compiled forward + backward of the whole network was 1.7x slower than eager, and of
-    the per-edge pipeline alone about 10 % faster for ~30 s of compilation per process.
-    A closed form of ``LayerNorm(Linear(2, D)(u))`` as one ``[E, 4] x [4, D]`` matmul was
-    no faster either.
+    Speed: the attention layers are message-passing layers over one edge set for all
+    steps, and the agent-map layer groups its edges by agent in blocks (see
+    ``docs/performance.md``); :meth:`compile_network` compiles the network after input
+    preparation for inference.
 
     Args:
         embed_dim: ``D`` (64 or 128 in the paper).
@@ -99,6 +82,19 @@ class HiVT(nn.Module):
     """
 
     output_distribution = "laplace"
+    distill_taps = ("agent", "map", "fusion", "global")
+    decoder_hidden_tap = "decoder_hidden"
+    #: The paper's HiVT weights: lambda_fd 10 -> 0.1 at epoch 10; lambda_od 1, divided
+    #: by 10 at epochs 10, 20 and 40.
+    paper_schedules = ("10,0.1@10", "1,0.1@10,0.01@20,0.001@40")
+    recipes = {
+        "default": Recipe(
+            lr=5e-3,
+            epochs=16,
+            source="measured on Argoverse 1 mini: a few thousand steps need a higher lr",
+        ),
+        "paper": Recipe(lr=5e-4, epochs=64, source="HiVT and FOKD papers"),
+    }
 
     def __init__(
         self,

@@ -7,6 +7,7 @@ from torch import Tensor, nn
 from torch_geometric.data import HeteroData
 
 from fokd_pyg.losses import agent_frame_targets
+from fokd_pyg.nn.contract import Recipe
 from fokd_pyg.nn.frames import rotate_into, to_agent_frame
 from fokd_pyg.nn.taps import Tap
 from fokd_pyg.nn.vectornet.decoder import GaussianDecoder
@@ -102,16 +103,27 @@ class VectorNet(nn.Module):
         train_agents: ``"focal"`` (default): the loss reads only each scene's focal
             agent, as the VectorNet paper predicts the target agent; ``"all"``: every
             agent's future, as HiVT. :meth:`targets` applies it; predictions are made for
-            every agent either way. On Argoverse 1 mini (16 epochs, lr 5e-3, seed 0) focal
-            training gives val minFDE_6 3.17 (teacher) and 3.41 (mapless) against 3.64 and
-            3.69 with ``"all"``; over three seeds the teacher still varies by +-0.38 m
-            (README, "Distillation efficacy").
+            every agent either way.
+        historical_steps: ``T_obs``, checked against the data.
     """
 
     output_distribution = "gaussian"
-    #: What ``fokd distill`` matches by default, and the paper's VectorNet KD weights.
     distill_taps = ("agent", "map", "fusion")
-    distill_schedules = ("vectornet-fd", "vectornet-od")
+    decoder_hidden_tap = "decoder_hidden"
+    #: The paper's VectorNet weights: lambda_fd 1 and lambda_od 50, both 0.1 from epoch 10.
+    paper_schedules = ("1,0.1@10", "50,0.1@10")
+    recipes = {
+        "default": Recipe(
+            lr=2e-3,
+            epochs=16,
+            lambda_od="5,0.1@10",
+            distill={"mode_matching": "winner", "num_samples": 8},
+            source="measured on Argoverse 1 mini (docs/results.md)",
+        ),
+        "paper": Recipe(
+            lr=1e-3, source="the VectorNet paper's initial lr (its step decay is not reproduced)"
+        ),
+    }
 
     def __init__(
         self,
@@ -128,6 +140,7 @@ class VectorNet(nn.Module):
         map_radius: float | None = None,
         score_scale: float | None = None,
         train_agents: str = "focal",
+        historical_steps: int = 20,
     ) -> None:
         super().__init__()
         if map_source not in MAP_SOURCES:
@@ -148,6 +161,7 @@ class VectorNet(nn.Module):
             raise ValueError(f"max_lane_segments must be >= 1, got {max_lane_segments}")
         self.map_source = map_source
         self.embed_dim, self.num_modes, self.future_steps = embed_dim, num_modes, future_steps
+        self.historical_steps = historical_steps
         self.max_lane_segments = max_lane_segments
         self.agent_subgraph = PolylineSubgraph(AGENT_VECTOR_DIM, embed_dim, num_subgraph_layers)
         width = self.agent_subgraph.out_dim
@@ -233,6 +247,11 @@ class VectorNet(nn.Module):
                 f"{agent.y.shape[1]} future steps (scenes {scene_ids(data)})"
             )
         t_obs = agent.x.shape[1]
+        if t_obs != self.historical_steps:
+            raise ValueError(
+                f"VectorNet(historical_steps={self.historical_steps}) got agent.x with "
+                f"{t_obs} observed steps (scenes {scene_ids(data)})"
+            )
         mask = ~agent.padding_mask[:, t_obs - 1]
         frame = self.frame_of_scenes(data)
         agent_feat, out = self.encode(data, frame)
