@@ -6,7 +6,9 @@
 * ``L_FKD`` is the *sum* over the distilled taps of each tap's feature KD loss
   (:class:`~fokd_pyg.distill.feature.FeatureDistillation`, a mean over its elements);
 * ``L_OKD`` is the output KD loss, regression + mode cross-entropy
-  (:class:`~fokd_pyg.distill.output.OutputDistillation`).
+  (:class:`~fokd_pyg.distill.output.OutputDistillation`), or, for a teacher whose
+  ``output_distribution`` is ``"goal_heatmap"`` (a goal-based teacher), the goal heat-map
+  KD (:class:`~fokd_pyg.distill.goal_heatmap.GoalHeatmapDistillation`).
 
 Nothing here knows a backbone: the models follow the contract of
 :mod:`fokd_pyg.nn.contract` (output ``loc`` / ``scale`` ``[N, K, T, 2]`` and ``pi``
@@ -42,6 +44,11 @@ import torch
 from torch import Tensor, nn
 
 from fokd_pyg.distill.feature import FeatureDistillation
+from fokd_pyg.distill.goal_heatmap import (
+    GOAL_HEATMAP,
+    GoalHeatmapDistillation,
+    check_goal_student,
+)
 from fokd_pyg.distill.output import OutputDistillation
 from fokd_pyg.distill.schedule import Schedule, parse_schedule
 from fokd_pyg.losses import prediction_loss, training_targets
@@ -112,6 +119,8 @@ class Distiller(nn.Module):
         projector_dim: Hidden width of the projectors.
         init_variance: Initial ``d^2`` of the variance heads.
         init_scale: Initial adjusted scale.
+        goal_top_n: Teacher goals per agent that goal heat-map KD reads (goal-based
+            teachers only).
     """
 
     def __init__(
@@ -140,6 +149,7 @@ class Distiller(nn.Module):
         projector_dim: int | None = None,
         init_variance: float = 1.0,
         init_scale: float = 1.0,
+        goal_top_n: int = 100,
     ) -> None:
         super().__init__()
         self.student = student
@@ -182,8 +192,15 @@ class Distiller(nn.Module):
                 for name in self.feature_taps
             }
         )
-        self.output_kd: OutputDistillation | None = None
-        if output_kd:
+        self.output_kd: OutputDistillation | GoalHeatmapDistillation | None = None
+        if output_kd and self.teacher_distribution == GOAL_HEATMAP:
+            self.output_kd = GoalHeatmapDistillation(
+                goal_top_n,
+                self.student_distribution,
+                type(teacher).__name__ if teacher is not None else "teacher",
+                type(student).__name__,
+            )
+        elif output_kd:
             if hidden_dim is None or future_steps is None:
                 raise ValueError(
                     "output KD needs hidden_dim and future_steps (or use from_example)"
@@ -239,6 +256,8 @@ class Distiller(nn.Module):
             ) as s_taps:
                 s_out = student(batch)
         student.train(was_training)
+        if output_kd and _distribution(teacher, "teacher") == GOAL_HEATMAP:
+            check_goal_student(teacher, student, s_out)
         for role, taps, model in (("teacher", t_taps, teacher), ("student", s_taps, student)):
             for name in names:
                 if name not in taps:
@@ -308,7 +327,7 @@ class Distiller(nn.Module):
             if name not in teacher["taps"]:
                 raise KeyError(f"tap {name!r} is missing from the teacher outputs")
         if self.output_kd is not None:
-            for key in ("loc", "scale", "pi"):
+            for key in getattr(self.output_kd, "teacher_keys", ("loc", "scale", "pi")):
                 if key not in teacher["out"]:
                     raise KeyError(f"teacher output {key!r} is missing (output KD needs it)")
 

@@ -60,7 +60,10 @@ __all__ = [
 
 def _check_distribution(distribution: str) -> str:
     if distribution not in DISTRIBUTIONS:
-        raise ValueError(f"output KD knows the distributions {DISTRIBUTIONS}, not {distribution!r}")
+        raise ValueError(
+            f"output KD knows the distributions {DISTRIBUTIONS}, not {distribution!r} (a "
+            "goal-heat-map teacher is distilled by fokd_pyg.distill.goal_heatmap)"
+        )
     return distribution
 
 
