@@ -1,6 +1,7 @@
 """Shared building blocks: weight initialisation, fused linear layers and fast dropout.
 
-The graph-attention layer built on them is :class:`~fokd_pyg.nn.gated_attention.GatedAttention`.
+HiVT's graph-attention layer built on them is
+:class:`~fokd_pyg.nn.hivt.gated_attention.GatedAttention`.
 """
 
 from __future__ import annotations

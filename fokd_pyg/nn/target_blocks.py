@@ -5,7 +5,7 @@ multiple of ``B`` (the block size); block ``b`` holds slots ``b * B .. b * B + B
 all of one target. Attention over a target's edges then works block by block with
 batched matrix products (``[blocks, B, D] x [blocks, D, H]``) and per-target terms
 broadcast over a block, instead of per-edge rows (see
-:meth:`fokd_pyg.nn.gated_attention.GatedAttention.blocked_attention_block`). A padding slot
+:func:`fokd_pyg.nn.hivt.blocked_attention.blocked_attention`). A padding slot
 holds one of its target's real edges, so that whatever is computed for it is finite,
 and is masked out of the attention (``valid`` False). Targets without edges have no
 blocks.

@@ -6,8 +6,8 @@ import torch
 from torch import Tensor, nn
 
 from fokd_pyg.nn.frames import rotate_into
-from fokd_pyg.nn.gated_attention import GatedAttention
 from fokd_pyg.nn.hivt.embedding import MultipleInputEmbedding
+from fokd_pyg.nn.hivt.gated_attention import GatedAttention
 from fokd_pyg.nn.hivt.inputs import HiVTInputs
 from fokd_pyg.nn.layers import init_weights
 from fokd_pyg.nn.taps import Tap
@@ -33,7 +33,7 @@ class GlobalInteractorLayer(GatedAttention):
         key_node, value_node = self.lin_k_node(normed), self.lin_v_node(normed)
         src = edge_index[0]
 
-        def key_value(part: slice) -> tuple[Tensor, Tensor]:
+        def key_value(part: slice | Tensor) -> tuple[Tensor, Tensor]:
             edge, src_part = edge_attr[part], src[part]
             key = key_node.index_select(0, src_part) + self.lin_k_edge(edge)
             value = value_node.index_select(0, src_part) + self.lin_v_edge(edge)

@@ -12,8 +12,8 @@ import torch
 from torch import Tensor, nn
 
 from fokd_pyg.nn.frames import rotate_into
-from fokd_pyg.nn.gated_attention import GatedAttention
 from fokd_pyg.nn.hivt.embedding import MultipleInputEmbedding, SingleInputEmbedding
+from fokd_pyg.nn.hivt.gated_attention import GatedAttention
 from fokd_pyg.nn.hivt.inputs import HiVTInputs
 from fokd_pyg.nn.hivt.temporal_encoder import TemporalEncoder
 from fokd_pyg.nn.layers import init_weights
@@ -96,7 +96,7 @@ class AAEncoder(GatedAttention):
         center = center.reshape(steps * num, -1)
         x_flat = x_steps.reshape(steps * num, -1)
 
-        def key_value(part: slice) -> tuple[Tensor, Tensor]:
+        def key_value(part: slice | Tensor) -> tuple[Tensor, Tensor]:
             dst = dst_agent[part]
             c, s = cos.index_select(0, dst), sin.index_select(0, dst)
             x_src = x_flat.index_select(0, edge_index[0, part])
@@ -205,15 +205,16 @@ class ALEncoder(GatedAttention):
             category = table.index_select(0, edge_code[edges])
             return self.lane_embed([vector, rotate_into(rel[edges], c, s)], [category])
 
-        def key_value(part: slice) -> tuple[Tensor, Tensor]:
+        def key_value(part: slice | Tensor) -> tuple[Tensor, Tensor]:
             emb = embed(part)
             return self.heads(self.lin_k(emb)), self.heads(self.lin_v(emb))
 
         normed = self.norm1(x_agent)
         query = self.heads(self.lin_q(normed))
-        num_src = map_vector.shape[0]
         if blocks is None:
-            update = self.attention_block(query, key_value, normed, edge_index, num_src, tap_mask)
+            update = self.attention_block(
+                query, key_value, normed, edge_index, map_vector.shape[0], tap_mask
+            )
         else:
             update = self.blocked_attention_block(
                 query,
@@ -222,7 +223,6 @@ class ALEncoder(GatedAttention):
                 self.lin_v,
                 normed,
                 blocks,
-                num_src,
                 tap_mask,
             )
         return self.feed_forward(x_agent + update)

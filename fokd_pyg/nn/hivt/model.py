@@ -11,8 +11,8 @@ from torch import Tensor, nn
 from torch_geometric.data import HeteroData
 
 from fokd_pyg.nn.contract import Recipe
-from fokd_pyg.nn.gated_attention import GatedAttention
 from fokd_pyg.nn.hivt.decoder import MLPDecoder
+from fokd_pyg.nn.hivt.gated_attention import GatedAttention
 from fokd_pyg.nn.hivt.global_interactor import GlobalInteractor
 from fokd_pyg.nn.hivt.inputs import HiVTInputs, prepare_inputs
 from fokd_pyg.nn.hivt.local_encoder import MAP_CATEGORIES, LocalEncoder
@@ -180,8 +180,8 @@ class HiVT(nn.Module):
         threads, once more when a scene first brings a new shape case, such as an
         empty edge set), then the graph runs without Python overhead. Outputs equal the
         eager ones to float rounding. The per-edge pipelines stop working in chunks of
-        :attr:`~fokd_pyg.nn.gated_attention.GatedAttention.edge_chunk` edges (a chunk count is a
-        branch, and each branch a recompilation). Attaching a
+        :attr:`~fokd_pyg.nn.hivt.gated_attention.GatedAttention.edge_chunk` edges (a chunk
+        count is a branch, and each branch a recompilation). Attaching a
         :class:`~fokd_pyg.nn.taps.TapRecorder` to a compiled model recompiles it.
         """
         for module in self.modules():
