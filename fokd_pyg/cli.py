@@ -1,7 +1,19 @@
-"""The ``fokd`` command: data, plots, training, evaluation, distillation, demo.
+"""The ``fokd`` command: data, plots, training, evaluation, distillation, export, demo.
 
 Run ``fokd --help`` or ``fokd COMMAND --help``. Every ``SOURCE`` is a spec of
 :mod:`fokd_pyg.data.registry` (``synthetic``, ``av1-mini:val``, ``av2:DIR``, ...).
+
+The flags of ``train``, ``distill`` and ``eval`` are built from the fields of
+:class:`~fokd_pyg.training.config.TrainConfig` and
+:class:`~fokd_pyg.distill.run.DistillOptions` (:mod:`fokd_pyg.training.options`), which
+hold their defaults, choices and checks. ``lr``, ``epochs`` and the distillation
+settings left out come from the backbone's recipe (``--recipe``,
+:mod:`fokd_pyg.training.recipes`).
+
+A mistake in what was asked (a bad value, a missing file, a refused run folder, a
+NaN loss) prints one line, ``fokd: error: ...``, and exits with status 2, as argparse
+does; a file that cannot be written (disk full, read-only) prints one line naming it and
+exits with status 1. ``--debug`` shows the traceback instead.
 """
 
 from __future__ import annotations
@@ -9,13 +21,33 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+import traceback
 from collections.abc import Callable, Sequence
+from dataclasses import fields
 from pathlib import Path
 from typing import Any
 
 __all__ = ["build_parser", "main"]
 
 Handler = Callable[[argparse.Namespace], int]
+
+#: What ``--overwrite`` deletes (:data:`fokd_pyg.training.run_folder.RUN_FILES`).
+_OVERWRITE_HELP = (
+    "start afresh in an --out that holds a run: deletes its last.pt, best.pt, log.jsonl "
+    "and log.csv first (without it, such a folder is refused)"
+)
+_RECIPE_HELP = (
+    "where lr and epochs (for distill also lambda_fd, lambda_od and further distillation "
+    "options) come from when not given: the backbone's recipes['default'] (measured to "
+    "train at this library's scale) or recipes['paper'] (the published settings); "
+    "see the backbone classes' recipes (default: default)"
+)
+
+
+def _user_error(text: str) -> Exception:
+    from fokd_pyg.training.errors import UserError
+
+    return UserError(text)
 
 
 def _data_synth(args: argparse.Namespace) -> int:
@@ -39,86 +71,70 @@ def _data_stats(args: argparse.Namespace) -> int:
     return 0
 
 
-def _plot_scene(args: argparse.Namespace) -> int:
+def _scene_of(spec: str, index: int) -> Any:
     from fokd_pyg.data.registry import open_source
+
+    source = open_source(spec)
+    if not 0 <= index < len(source):
+        raise _user_error(f"--index {index} out of range: {source.name} has {len(source)} scenes")
+    return source[index]
+
+
+def _plot_scene(args: argparse.Namespace) -> int:
     from fokd_pyg.viz import plot_scene
 
-    source = open_source(args.source)
-    if not 0 <= args.index < len(source):
-        raise SystemExit(f"--index {args.index} out of range: {source.name} has {len(source)}")
-    out = plot_scene(source[args.index], args.out, extent=args.extent)
+    out = plot_scene(_scene_of(args.source, args.index), args.out, extent=args.extent)
     print(f"wrote {out}")
     return 0
 
 
-def _config_from_args(args: argparse.Namespace) -> Any:
+def _train_config(args: argparse.Namespace, **overrides: Any) -> Any:
+    """The run's :class:`TrainConfig`: flags given, else ``overrides``, else the recipe's
+    lr / epochs, else the command line's defaults, else the config's."""
+    from fokd_pyg.nn.registry import check_backbone_name
     from fokd_pyg.training import TrainConfig
+    from fokd_pyg.training.options import cli_defaults, given_values
+    from fokd_pyg.training.recipes import train_values
 
-    return TrainConfig(
-        backbone=args.backbone,
-        input=getattr(args, "input", "mapless"),
-        data=args.data,
-        val_data=args.val_data,
-        out=str(args.out),
-        epochs=args.epochs,
-        batch_size=args.batch_size,
-        lr=args.lr,
-        weight_decay=args.weight_decay,
-        num_modes=args.num_modes,
-        seed=args.seed,
-        device=args.device,
-        limit=args.limit,
-        val_limit=args.val_limit,
-        cache_dir=str(args.cache_dir),
-        preprocess_workers=args.preprocess_workers,
-        threads=args.threads,
-        progress=not args.quiet,
-        model_kwargs=json.loads(args.model_kwargs),
-        init_from=str(args.init_from) if getattr(args, "init_from", None) else None,
-    )
+    given = given_values(TrainConfig, args)
+    values = {**cli_defaults(TrainConfig), **overrides, **given}
+    backbone = values.get("backbone", TrainConfig.backbone)
+    check_backbone_name(backbone)
+    values.update(train_values(backbone, args.recipe, given))
+    return TrainConfig(**values)
 
 
 def _train(args: argparse.Namespace) -> int:
-    from fokd_pyg.training import train
+    from fokd_pyg.training import check_config, train
 
-    train(_config_from_args(args), resume=args.resume)
+    config = check_config(_train_config(args))
+    train(config, resume=args.resume, overwrite=args.overwrite)
     return 0
 
 
 def _distill(args: argparse.Namespace) -> int:
     from fokd_pyg.distill.run import DistillOptions, distill
+    from fokd_pyg.training import trained_config
+    from fokd_pyg.training.options import given_values
+    from fokd_pyg.training.recipes import distill_values
 
-    config = _config_from_args(args)
-    config.input = "mapless"
-    options = DistillOptions(
-        teacher=str(args.teacher),
-        taps=[t for t in args.taps.split(",") if t] if args.taps else None,
-        lambda_fd=args.lambda_fd,
-        lambda_od=args.lambda_od,
-        decay=not args.no_decay,
-        feature_kd=not args.no_feature_kd,
-        output_kd=not args.no_output_kd,
-        variational=not args.no_variational,
-        cache_teacher=args.cache_teacher,
-        num_samples=args.num_samples,
-        tau=args.tau,
-        mode_kd=not args.no_mode_kd,
-        mode_matching=args.mode_matching,
-        init_from_teacher=args.init_from_teacher,
-        mapless_teacher=args.mapless_teacher,
-    )
-    distill(config, options, resume=args.resume)
+    given = given_values(DistillOptions, args)
+    teacher = trained_config(given["teacher"])
+    # the student is the teacher's architecture on the teacher's data, unless told (a
+    # backbone or number of modes other than the teacher's is refused by distill)
+    taken = {"backbone": teacher.backbone, "num_modes": teacher.num_modes, "data": teacher.data}
+    config = _train_config(args, input="mapless", **taken)
+    options = DistillOptions(**distill_values(config.backbone, args.recipe, given))
+    distill(config, options, resume=args.resume, overwrite=args.overwrite)
     return 0
 
 
 def _plot_predictions(args: argparse.Namespace) -> int:
-    from fokd_pyg.data.registry import open_source
     from fokd_pyg.predict import focal_prediction, run_name
     from fokd_pyg.training import load_trained
     from fokd_pyg.viz import plot_predictions
 
-    source = open_source(args.source)
-    scene = source[args.index]
+    scene = _scene_of(args.source, args.index)
     predictions = {}
     for ckpt in args.ckpt:
         model, config = load_trained(ckpt)
@@ -134,113 +150,138 @@ def _plot_predictions(args: argparse.Namespace) -> int:
 def _eval(args: argparse.Namespace) -> int:
     from torch_geometric.loader import DataLoader
 
+    from fokd_pyg.data.registry import check_source
     from fokd_pyg.evaluate import evaluate, format_metrics
-    from fokd_pyg.training import load_dataset, load_trained
+    from fokd_pyg.training import TrainConfig, load_dataset, load_trained, trained_config
+    from fokd_pyg.training.options import cli_defaults, given_values
 
+    settings = {**cli_defaults(TrainConfig), **given_values(TrainConfig, args)}
+    batch_size = settings.get("batch_size", TrainConfig.batch_size)
+    device = settings.get("device", TrainConfig.device)
+    progress = settings.get("progress", True)
+    configs = {ckpt: trained_config(ckpt) for ckpt in args.ckpt}  # every file read first
+    needs_lanes = any(c.input == "map" for c in configs.values())
+    check_source(args.data, needs_lanes=needs_lanes, label="--data")
     rows = {}
     for ckpt in args.ckpt:
-        model, config = load_trained(ckpt, args.device)
-        config.cache_dir = str(args.cache_dir)
-        dataset = load_dataset(args.data, config, args.limit, progress=not args.quiet)
-        loader = DataLoader(dataset, batch_size=args.batch_size)
-        metrics = evaluate(model, loader, k=args.k, device=args.device, progress=not args.quiet)
+        model, config = load_trained(ckpt, device)
+        if "cache_dir" in settings:
+            config.cache_dir = settings["cache_dir"]
+        dataset = load_dataset(args.data, config, settings.get("limit"), progress, label="--data")
+        loader = DataLoader(dataset, batch_size=batch_size)
+        metrics = evaluate(model, loader, k=args.k, device=device, progress=progress)
         rows[f"{Path(ckpt).parent.name}/{Path(ckpt).name}"] = metrics
-    print(format_metrics(rows))
+    print(json.dumps(rows, indent=1) if args.json else format_metrics(rows))
     return 0
 
 
-def _add_train_args(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--backbone", default="hivt-64", help="hivt-64, hivt-128, ...")
-    parser.add_argument("--data", default="synthetic", help="training data source spec")
-    parser.add_argument("--val-data", default=None, help="validation source, per epoch")
-    parser.add_argument("--out", required=True, type=Path, help="run folder")
-    parser.add_argument("--epochs", type=int, default=64)
-    parser.add_argument("--batch-size", type=int, default=32)
-    parser.add_argument(
-        "--lr",
-        type=float,
-        default=5e-4,
-        help="peak learning rate, cosine-annealed (HiVT's 5e-4 suits its ~400k steps; "
-        "for a few thousand steps 5e-3 learns far faster, see the README)",
-    )
-    parser.add_argument("--weight-decay", type=float, default=1e-4)
-    parser.add_argument("--num-modes", type=int, default=6)
-    parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--device", default="cpu", choices=["cpu", "cuda"])
-    parser.add_argument("--limit", type=int, default=None, help="first N training scenes")
-    parser.add_argument("--val-limit", type=int, default=None)
-    parser.add_argument("--cache-dir", type=Path, default=Path(".cache/fokd"))
-    parser.add_argument("--preprocess-workers", type=int, default=2)
-    parser.add_argument("--threads", type=int, default=None, help="torch CPU threads")
-    parser.add_argument(
-        "--model-kwargs", default="{}", help="backbone arguments as JSON, e.g. '{\"dropout\": 0}'"
-    )
-    parser.add_argument("--resume", action="store_true", help="continue from OUT/last.pt")
-    parser.add_argument("--quiet", action="store_true")
+def _export(args: argparse.Namespace) -> int:
+    from fokd_pyg.training.export import export_trained
+
+    out, sha256 = export_trained(args.ckpt, args.out)
+    print(f"wrote {out} (sha256 {sha256})")
+    return 0
 
 
-def _add_train(sub: argparse._SubParsersAction) -> None:
-    train = sub.add_parser("train", help="train a backbone (map-based or mapless)")
-    _add_train_args(train)
-    train.add_argument("--input", choices=["map", "mapless"], default="map")
-    train.add_argument(
-        "--init-from",
-        type=Path,
-        default=None,
-        help="start from this checkpoint's weights where name and shape agree",
+def _run_flags(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--resume", action="store_true", help="continue OUT/last.pt (same run)")
+    parser.add_argument("--overwrite", action="store_true", help=_OVERWRITE_HELP)
+    parser.add_argument("--recipe", default="default", choices=("default", "paper"),
+                        help=_RECIPE_HELP)  # fmt: skip
+
+
+def _add_train(sub: argparse._SubParsersAction, common: argparse.ArgumentParser) -> None:
+    from fokd_pyg.distill.run import DistillOptions
+    from fokd_pyg.training import TrainConfig
+    from fokd_pyg.training.options import add_flags, default_text_of
+
+    train = sub.add_parser(
+        "train",
+        parents=[common],
+        help="train a backbone (map-based or mapless)",
+        description="Train a backbone into --out. --resume continues the same run "
+        "(its run-defining settings must match; more --epochs extend the cosine schedule, "
+        "re-anchored at the resumed epoch).",
     )
+    add_flags(train, TrainConfig, required=("out",))
+    _run_flags(train)
     train.set_defaults(func=_train)
-    dst = sub.add_parser("distill", help="train a mapless student with a map-based teacher")
-    _add_train_args(dst)
-    dst.add_argument("--teacher", required=True, type=Path, help="teacher checkpoint")
-    dst.add_argument(
-        "--lambda-fd", default=None, help="schedule, e.g. 10,0.1@10 (default: the backbone's)"
+    dst = sub.add_parser(
+        "distill",
+        parents=[common],
+        help="train a mapless student with a map-based teacher",
+        description="Distil --teacher into a mapless student in --out. The backbone, the "
+        "number of modes and the data are the teacher's unless given (a different "
+        "backbone or number of modes is refused).",
     )
-    dst.add_argument("--lambda-od", default=None, help="schedule, e.g. 1,0.1@10,0.01@20")
-    dst.add_argument("--no-decay", action="store_true", help="constant weights")
-    dst.add_argument("--no-feature-kd", action="store_true")
-    dst.add_argument("--no-output-kd", action="store_true")
-    dst.add_argument("--no-variational", action="store_true", help="plain L2 feature KD")
-    dst.add_argument(
-        "--no-mode-kd", action="store_true", help="output KD without the mode cross-entropy"
+    teachers = "the teacher's"
+    add_flags(
+        dst,
+        TrainConfig,
+        skip=("input", "init_from"),
+        required=("out",),
+        default_text={"backbone": teachers, "num_modes": teachers, "data": teachers},
     )
-    dst.add_argument("--tau", type=float, default=0.5, help="mode cross-entropy temperature")
-    dst.add_argument(
-        "--mode-matching",
-        default="index",
-        choices=("index", "trajectory", "winner"),  # fokd_pyg.distill.output.MODE_MATCHINGS
-        help="output KD pairs mode i with teacher mode i (index, the method), with the "
-        "nearest free teacher mode (trajectory), or each teacher sample with the nearest "
-        "student mode (winner)",
-    )
-    dst.add_argument(
-        "--taps",
-        default=None,
-        help="features to distil (default: the backbone's, HiVT: agent,map,fusion,global)",
-    )
-    dst.add_argument("--num-samples", type=int, default=1, help="teacher samples for KD")
-    dst.add_argument("--cache-teacher", action="store_true", help="precompute the teacher")
-    dst.add_argument(
-        "--init-from-teacher",
-        action="store_true",
-        help="start the student from the teacher's weights where name and shape agree",
-    )
-    dst.add_argument(
-        "--mapless-teacher",
-        action="store_true",
-        help="the teacher is a mapless model (the self-distillation control)",
-    )
+    # a recipe's ``distill`` may set any distillation option
+    recipe_may = {
+        f.name: f"{default_text_of(f)}, or the backbone's recipe's"
+        for f in fields(DistillOptions)
+        if f.metadata.get("shown") is None and not f.metadata.get("required")
+    }
+    add_flags(dst, DistillOptions, default_text=recipe_may)
+    _run_flags(dst)
     dst.set_defaults(func=_distill)
-    ev = sub.add_parser("eval", help="minADE/minFDE/MR/brier-minFDE of checkpoints")
-    ev.add_argument("--ckpt", action="append", required=True, help="checkpoint (repeatable)")
-    ev.add_argument("--data", required=True)
-    ev.add_argument("--k", type=int, default=6)
-    ev.add_argument("--batch-size", type=int, default=32)
-    ev.add_argument("--limit", type=int, default=None)
-    ev.add_argument("--device", default="cpu", choices=["cpu", "cuda"])
-    ev.add_argument("--cache-dir", type=Path, default=Path(".cache/fokd"))
-    ev.add_argument("--quiet", action="store_true")
+    ev = sub.add_parser(
+        "eval", parents=[common], help="minADE/minFDE/MR/brier-minFDE of checkpoints"
+    )
+    ev.add_argument(
+        "--ckpt", action="append", required=True, help="checkpoint, .pt or .safetensors (repeat)"
+    )
+    ev.add_argument("--data", required=True, help="evaluation data source spec")
+    ev.add_argument("--k", type=_positive_int, default=6, help="modes scored (default: 6)")
+    add_flags(ev, TrainConfig, names=("batch_size", "limit", "device", "cache_dir", "progress"))
+    ev.add_argument("--json", action="store_true", help="print the metrics as JSON")
     ev.set_defaults(func=_eval)
+    exp = sub.add_parser(
+        "export",
+        parents=[common],
+        help="a checkpoint's trained network as one .safetensors file (weights + config)",
+    )
+    exp.add_argument("ckpt", help="checkpoint (.pt, or .safetensors)")
+    exp.add_argument("--out", required=True, type=Path, help="the .safetensors file to write")
+    exp.set_defaults(func=_export)
+
+
+def _positive_int(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"value must be a positive integer, got {value}")
+    return value
+
+
+def _nonneg_int(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from None
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"value must be an integer >= 0, got {value}")
+    return value
+
+
+def _positive_float(text: str) -> float:
+    import math
+
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+    if not math.isfinite(value) or value <= 0:
+        raise argparse.ArgumentTypeError(f"value must be a finite number > 0, got {text}")
+    return value
 
 
 def _demo(args: argparse.Namespace) -> int:
@@ -258,66 +299,113 @@ def _demo(args: argparse.Namespace) -> int:
     return 0
 
 
-def _add_data(sub: argparse._SubParsersAction) -> None:
-    data = sub.add_parser("data", help="make, inspect and describe scene data")
+def _add_data(sub: argparse._SubParsersAction, common: argparse.ArgumentParser) -> None:
+    data = sub.add_parser("data", parents=[common], help="make, inspect and describe scene data")
     dsub = data.add_subparsers(dest="data_command", required=True)
-    synth = dsub.add_parser("synth", help="write synthetic-town scenes to a folder")
+    synth = dsub.add_parser("synth", parents=[common], help="write synthetic-town scenes")
     synth.add_argument("--out", required=True, type=Path, help="output folder (*.npz)")
-    synth.add_argument("--scenes", type=int, default=1000)
-    synth.add_argument("--seed", type=int, default=0)
+    synth.add_argument("--scenes", type=_positive_int, default=1000, help="(default: 1000)")
+    synth.add_argument("--seed", type=_nonneg_int, default=0)
     synth.add_argument("--timing", choices=["av1", "av2"], default="av1")
     synth.add_argument("--quiet", action="store_true", help="no progress bar")
     synth.set_defaults(func=_data_synth)
-    stats = dsub.add_parser("stats", help="per-scene statistics and simple baselines")
+    stats = dsub.add_parser(
+        "stats", parents=[common], help="per-scene statistics and simple baselines"
+    )
     stats.add_argument("source", help="data source spec, e.g. synthetic or av1-mini:val")
-    stats.add_argument("--limit", type=int, default=None, help="first N scenes only")
+    stats.add_argument("--limit", type=_positive_int, default=None, help="first N scenes only")
     stats.add_argument("--quiet", action="store_true")
     stats.set_defaults(func=_data_stats)
 
 
-def _add_plot(sub: argparse._SubParsersAction) -> None:
-    plot = sub.add_parser("plot", help="draw scenes and predictions (needs the viz extra)")
+def _add_plot(sub: argparse._SubParsersAction, common: argparse.ArgumentParser) -> None:
+    plot = sub.add_parser(
+        "plot", parents=[common], help="draw scenes and predictions (needs the viz extra)"
+    )
     psub = plot.add_subparsers(dest="plot_command", required=True)
-    scene = psub.add_parser("scene", help="lanes, tracks, futures and proxies of one scene")
+    scene = psub.add_parser(
+        "scene", parents=[common], help="lanes, tracks, futures and proxies of one scene"
+    )
     scene.add_argument("source")
-    scene.add_argument("--index", type=int, default=0)
+    scene.add_argument("--index", type=_nonneg_int, default=0)
     scene.add_argument("--out", required=True, type=Path)
-    scene.add_argument("--extent", type=float, default=60.0, help="half-width in metres")
+    scene.add_argument("--extent", type=_positive_float, default=60.0, help="half-width, m")
     scene.set_defaults(func=_plot_scene)
-    pred = psub.add_parser("predictions", help="several models' predictions side by side")
+    pred = psub.add_parser(
+        "predictions", parents=[common], help="several models' predictions side by side"
+    )
     pred.add_argument("source")
-    pred.add_argument("--ckpt", action="append", required=True, help="checkpoint (repeatable)")
-    pred.add_argument("--index", type=int, default=0)
+    pred.add_argument(
+        "--ckpt", action="append", required=True, help="checkpoint, .pt or .safetensors (repeat)"
+    )
+    pred.add_argument("--index", type=_nonneg_int, default=0)
     pred.add_argument("--out", required=True, type=Path)
-    pred.add_argument("--extent", type=float, default=50.0)
+    pred.add_argument("--extent", type=_positive_float, default=50.0)
     pred.set_defaults(func=_plot_predictions)
 
 
 def build_parser() -> argparse.ArgumentParser:
+    """The ``fokd`` argument parser (every subcommand)."""
     parser = argparse.ArgumentParser(
         prog="fokd",
         description="Map-to-mapless knowledge distillation for trajectory prediction.",
     )
+    parser.add_argument("--debug", action="store_true", help="show tracebacks of errors")
+    # ``--debug`` after the subcommand too (SUPPRESS: absent there leaves the top one)
+    common = argparse.ArgumentParser(add_help=False)
+    common.add_argument(
+        "--debug", action="store_true", default=argparse.SUPPRESS, help="show tracebacks"
+    )
     sub = parser.add_subparsers(dest="command", required=True)
-    _add_data(sub)
-    _add_plot(sub)
-    _add_train(sub)
-    demo = sub.add_parser("demo", help="the main job on the synthetic town (no download)")
+    _add_data(sub, common)
+    _add_plot(sub, common)
+    _add_train(sub, common)
+    demo = sub.add_parser(
+        "demo", parents=[common], help="the main job on the synthetic town (no download)"
+    )
     demo.add_argument("--out", type=Path, default=Path("runs/demo"))
-    demo.add_argument("--scenes", type=int, default=None, help="scenes in the demo town")
-    demo.add_argument("--seed", type=int, default=0)
-    demo.add_argument("--epochs", type=int, default=None, help="epochs per model")
+    demo.add_argument("--scenes", type=_positive_int, default=None, help="scenes in the town")
+    demo.add_argument("--seed", type=_nonneg_int, default=0)
+    demo.add_argument("--epochs", type=_positive_int, default=None, help="epochs per model")
     demo.add_argument("--backbone", default="track-mlp", help="e.g. track-mlp, hivt-64")
-    demo.add_argument("--lr", type=float, default=5e-4, help="peak learning rate")
+    demo.add_argument("--lr", type=_positive_float, default=5e-4, help="peak learning rate")
     demo.add_argument("--quick", action="store_true", help="a tiny version for smoke tests")
     demo.set_defaults(func=_demo)
     return parser
 
 
+def _is_user_error(exc: BaseException) -> bool:
+    """A mistake in the request: the library's own errors, and ValueError /
+    FileNotFoundError / KeyError raised by fokd_pyg code (not by a bug in a dependency)."""
+    from fokd_pyg.training.errors import UserError
+
+    if isinstance(exc, UserError):
+        return True
+    if not isinstance(exc, (ValueError, FileNotFoundError, KeyError)):
+        return False
+    frames = traceback.extract_tb(exc.__traceback__)
+    return bool(frames) and "fokd_pyg" in Path(frames[-1].filename).parts
+
+
+def _message(exc: BaseException) -> str:
+    text = exc.args[0] if isinstance(exc, KeyError) and exc.args else str(exc)
+    return " ".join(str(text).split()) or type(exc).__name__
+
+
 def main(argv: Sequence[str] | None = None) -> int:
+    """Run ``fokd``; the exit status (2 for a mistake in the request, see the module
+    docstring)."""
     args = build_parser().parse_args(argv)
     func: Handler = args.func
-    return func(args)
+    try:
+        return func(args)
+    except Exception as exc:
+        from fokd_pyg.files import OutputError
+
+        if args.debug or not (_is_user_error(exc) or isinstance(exc, OutputError)):
+            raise
+        print(f"fokd: error: {_message(exc)}", file=sys.stderr)
+        return 1 if isinstance(exc, OutputError) else 2
 
 
 if __name__ == "__main__":

@@ -19,7 +19,14 @@ from contextlib import contextmanager
 from pathlib import Path
 from typing import BinaryIO
 
-__all__ = ["OutputError", "atomic_write", "exclusive_lock", "file_digest", "files_fingerprint"]
+__all__ = [
+    "LockHeld",
+    "OutputError",
+    "atomic_write",
+    "exclusive_lock",
+    "file_digest",
+    "files_fingerprint",
+]
 
 _BLOCK = 1 << 20
 #: ``(path, size, mtime, ctime, inode) -> digest``: a file is read once per process while
@@ -106,14 +113,40 @@ def files_fingerprint(paths: Iterable[Path], root: Path | None = None) -> str:
     return digest.hexdigest()
 
 
+class LockHeld(RuntimeError):
+    """Another process holds a lock taken with ``wait=False``.
+
+    Attributes:
+        path: The lock file.
+        holder: What the holder wrote into it (``pid ... : command``), or ``""``.
+    """
+
+    def __init__(self, path: Path, holder: str, message: str | None = None) -> None:
+        who = holder or "another process (it left no pid)"
+        super().__init__(message or f"{path} is locked by {who}")
+        self.path, self.holder = path, holder
+
+
+def _holder_line() -> str:
+    return f"pid {os.getpid()}: {' '.join(sys.argv) or sys.executable}"
+
+
 @contextmanager
-def exclusive_lock(path: str | Path, busy_message: str | None = None) -> Iterator[None]:
-    """Hold an exclusive lock on the file ``path`` (created if missing), waiting for it.
+def exclusive_lock(
+    path: str | Path, busy_message: str | None = None, wait: bool = True
+) -> Iterator[None]:
+    """Hold an exclusive lock on the file ``path`` (created if missing).
+
+    The holder writes ``pid <pid>: <command line>`` into the file, so that a process
+    refused the lock can name it.
 
     Args:
         path: The lock file.
-        busy_message: Printed to stderr when another process holds the lock, before
-            waiting for it (so that a wait is never silent).
+        busy_message: With ``wait``: printed to stderr when another process holds the
+            lock, before waiting for it (so that a wait is never silent). Without:
+            the message of the :class:`LockHeld` raised, ``{holder}`` replaced by the
+            holder's line.
+        wait: Wait for the lock (True) or raise :class:`LockHeld` at once (False).
     """
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -126,10 +159,23 @@ def exclusive_lock(path: str | Path, busy_message: str | None = None) -> Iterato
         try:
             fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
         except BlockingIOError:
+            if not wait:
+                handle.seek(0)
+                holder = handle.read(4096).decode(errors="replace").strip()
+                who = holder or "another process (it left no pid)"
+                message = busy_message.format(holder=who) if busy_message else None
+                raise LockHeld(path, holder, message) from None
             if busy_message:
                 print(busy_message, file=sys.stderr, flush=True)
             fcntl.flock(handle, fcntl.LOCK_EX)
         try:
+            handle.seek(0)
+            handle.truncate()
+            handle.write(_holder_line().encode() + b"\n")
+            handle.flush()
             yield
         finally:
+            handle.seek(0)
+            handle.truncate()
+            handle.flush()
             fcntl.flock(handle, fcntl.LOCK_UN)

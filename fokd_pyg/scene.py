@@ -5,6 +5,12 @@ building (:mod:`fokd_pyg.graph`) moves it into the scene frame; nothing here kno
 about torch.
 
 Shapes use ``N`` agents, ``T = T_obs + T_fut`` steps and ``L`` lane segments.
+
+Every observed position and lane point must lie within :data:`MAX_EXTENT_M` (10 km) of
+the scene origin, the reference agent's (the AV, else the focal agent) position at the
+current step (:func:`fokd_pyg.graph.scene_frame`): a scene spans a few hundred metres,
+and a coordinate beyond that is a unit or parsing error (graphs hold float32 offsets
+from the origin).
 """
 
 from __future__ import annotations
@@ -17,6 +23,7 @@ import numpy as np
 __all__ = [
     "AgentType",
     "LANE_EDGE_TYPES",
+    "MAX_EXTENT_M",
     "Scene",
     "SceneError",
     "TurnDirection",
@@ -41,6 +48,9 @@ class TurnDirection(IntEnum):
     LEFT = 1
     RIGHT = 2
 
+
+#: Largest distance (m) of an observed position or a lane point from the scene origin.
+MAX_EXTENT_M = 10_000.0
 
 #: Names of the optional lane-graph relations in ``Scene.lane_edges``.
 LANE_EDGE_TYPES: tuple[str, ...] = ("successor", "predecessor", "left", "right")
@@ -138,7 +148,8 @@ class Scene:
         return SceneError(str(self.scene_id), field_name, message, self.source)
 
     def validate(self) -> Scene:
-        """Check shapes, dtypes, finiteness, indices and step counts.
+        """Check shapes, dtypes, finiteness, indices, step counts and the extent
+        (:data:`MAX_EXTENT_M` from the scene origin).
 
         Returns:
             ``self``, so that ``Scene(...).validate()`` chains.
@@ -148,7 +159,30 @@ class Scene:
         """
         self._validate_agents()
         self._validate_lanes()
+        self._validate_extent()
         return self
+
+    def _validate_extent(self) -> None:
+        ref = self.av if self.av is not None else self.focal
+        cur = self.num_obs - 1
+        origin = self.positions[ref, cur].astype(np.float64)
+        where = (
+            f"from the scene origin (agent {ref} at step {cur}); the bound is {MAX_EXTENT_M:g} m"
+        )
+        dist = np.linalg.norm(self.positions.astype(np.float64) - origin, axis=-1)
+        far = self.valid & (dist > MAX_EXTENT_M)
+        if far.any():
+            a, t = np.argwhere(far)[0]
+            raise self.error("positions", f"agent {a} at step {t} lies {dist[a, t]:.0f} m {where}")
+        start = self.lane_start.astype(np.float64)
+        for name, points in (("lane_start", start), ("lane_vector", start + self.lane_vector)):
+            if not points.size:
+                continue
+            dist = np.linalg.norm(points - origin, axis=-1)
+            if (dist > MAX_EXTENT_M).any():
+                row = int(np.argmax(dist > MAX_EXTENT_M))
+                what = "starts" if name == "lane_start" else "ends"
+                raise self.error(name, f"segment {row} {what} {dist[row]:.0f} m {where}")
 
     def _validate_agents(self) -> None:
         pos, valid = self.positions, self.valid

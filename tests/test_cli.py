@@ -16,6 +16,15 @@ from fokd_pyg.training.checkpoint import load_checkpoint
 FAST = ["--quiet", "--preprocess-workers", "0", "--batch-size", "4", "--epochs", "1"]
 
 
+def fails(argv: list[str], capsys: pytest.CaptureFixture) -> str:
+    """Run ``fokd argv``, expect exit status 2 and one error line; that line."""
+    capsys.readouterr()
+    assert main(argv) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("fokd: error: ") and err.count("\n") == 1, err
+    return err
+
+
 def test_data_synth_stats_and_plot(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
     out = tmp_path / "town"
     assert (
@@ -28,13 +37,15 @@ def test_data_synth_stats_and_plot(tmp_path: Path, capsys: pytest.CaptureFixture
     png = tmp_path / "scene.png"
     assert main(["plot", "scene", f"scenes:{out}", "--index", "2", "--out", str(png)]) == 0
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
-    with pytest.raises(SystemExit, match="out of range"):
-        main(["plot", "scene", str(out), "--index", "6", "--out", str(png)])
+    assert "out of range" in fails(
+        ["plot", "scene", str(out), "--index", "6", "--out", str(png)], capsys
+    )
 
 
-def test_unknown_source_is_a_clear_error() -> None:
+def test_unknown_source_is_a_clear_error(capsys: pytest.CaptureFixture) -> None:
+    assert "unknown data source 'nowhere:x'" in fails(["data", "stats", "nowhere:x"], capsys)
     with pytest.raises(ValueError, match="unknown data source 'nowhere:x'"):
-        main(["data", "stats", "nowhere:x"])
+        main(["--debug", "data", "stats", "nowhere:x"])
 
 
 def test_train_distill_eval_and_plot_predictions(
@@ -78,15 +89,15 @@ def test_train_distill_eval_and_plot_predictions(
 
 
 def test_distill_refuses_a_mapless_teacher_unless_asked_for_the_control(
-    tmp_path: Path, scene_folder: Callable[..., str]
+    tmp_path: Path, scene_folder: Callable[..., str], capsys: pytest.CaptureFixture
 ) -> None:
     data = scene_folder(tmp_path / "scenes", 4, agents=3)
     common = ["--backbone", "track-mlp", "--data", data, *FAST]
     common += ["--cache-dir", str(tmp_path / "cache")]
     assert main(["train", *common, "--input", "mapless", "--out", str(tmp_path / "m")]) == 0
     teacher = str(tmp_path / "m" / "last.pt")
-    with pytest.raises(ValueError, match="must be map-based"):
-        main(["distill", *common, "--teacher", teacher, "--out", str(tmp_path / "s")])
+    err = fails(["distill", *common, "--teacher", teacher, "--out", str(tmp_path / "s")], capsys)
+    assert "must be map-based" in err
     # the self-distillation control asks for a mapless teacher, and only a mapless one
     control = ["distill", *common, "--teacher", teacher, "--mapless-teacher"]
     assert main([*control, "--out", str(tmp_path / "s"), "--mode-matching", "winner"]) == 0
@@ -94,8 +105,8 @@ def test_distill_refuses_a_mapless_teacher_unless_asked_for_the_control(
     assert saved["input"] == "mapless" and saved["distill"]["mapless_teacher"] is True
     assert saved["distill"]["mode_matching"] == "winner"
     assert main(["train", *common, "--input", "map", "--out", str(tmp_path / "t")]) == 0
-    with pytest.raises(ValueError, match="is a map model; mapless_teacher=True"):
-        main([*control[:-2], str(tmp_path / "t" / "last.pt"), *control[-1:], "--out", "x"])
+    wrong = [*control[:-2], str(tmp_path / "t" / "last.pt"), *control[-1:], "--out", "x"]
+    assert "is a map model; mapless_teacher=True" in fails(wrong, capsys)
 
 
 def test_teacher_refuses_a_mapless_batch() -> None:

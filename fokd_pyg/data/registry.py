@@ -9,17 +9,21 @@ spec                source
 ``av2:DIR``         Argoverse 2 scenario folders (parquet + map json)
 ``scenes:DIR``      a folder written by ``fokd data synth`` (a bare folder works too)
 ==================  ==========================================================
+
+:func:`check_source` checks a spec without opening it (kind, argument, parameter names,
+and whether its scenes have the lane nodes a map model reads: :data:`LANES`).
 """
 
 from __future__ import annotations
 
 import importlib
+import inspect
 from pathlib import Path
 from typing import Any
 
 from fokd_pyg.data.source import SceneSource
 
-__all__ = ["SOURCES", "open_source", "parse_params"]
+__all__ = ["LANES", "SOURCES", "check_source", "open_source", "parse_params"]
 
 #: spec kind -> (module, class); imported lazily so optional extras stay optional.
 SOURCES: dict[str, tuple[str, str]] = {
@@ -28,6 +32,16 @@ SOURCES: dict[str, tuple[str, str]] = {
     "av1-csv": ("fokd_pyg.data.argoverse1_csv", "Argoverse1CSV"),
     "av2": ("fokd_pyg.data.argoverse2", "Argoverse2"),
     "scenes": ("fokd_pyg.data.scene_files", "SceneFiles"),
+}
+
+#: spec kind -> whether its scenes carry lane nodes: True (always), False (never: tracks
+#: only), None (it depends on the files).
+LANES: dict[str, bool | None] = {
+    "synthetic": True,
+    "av1-mini": True,
+    "av1-csv": False,
+    "av2": True,
+    "scenes": None,
 }
 
 
@@ -51,18 +65,60 @@ def parse_params(text: str) -> dict[str, Any]:
     return params
 
 
-def open_source(spec: str) -> SceneSource:
-    """Open the scene source a spec names (see the module docstring)."""
+def _kind_and_arg(spec: str) -> tuple[str, str]:
     kind, _, arg = spec.partition(":")
     if kind not in SOURCES:
         if Path(spec).is_dir():
-            kind, arg = "scenes", spec
-        else:
-            raise ValueError(f"unknown data source {spec!r}; kinds: {', '.join(SOURCES)}")
+            return "scenes", spec
+        raise ValueError(f"unknown data source {spec!r}; kinds: {', '.join(SOURCES)}")
+    return kind, arg
+
+
+def _source_class(kind: str) -> type:
     module_name, class_name = SOURCES[kind]
-    cls = getattr(importlib.import_module(module_name), class_name)
+    return getattr(importlib.import_module(module_name), class_name)
+
+
+def check_source(spec: str, needs_lanes: bool = False, label: str = "data") -> str:
+    """``spec`` if it names a source well (see the module docstring), without opening it.
+
+    Args:
+        spec: The source spec.
+        needs_lanes: A map model reads it: refuse a source whose scenes have no lanes.
+        label: The option that gave the spec (named in errors).
+
+    Raises:
+        ValueError: naming ``label`` and the spec: an unknown kind, a missing argument,
+            an unknown parameter (listing the valid ones), or no lanes for a map model.
+    """
+    if not isinstance(spec, str) or not spec.strip():
+        raise ValueError(f"{label}: empty data source spec")
+    kind, arg = _kind_and_arg(spec)
+    if needs_lanes and LANES[kind] is False:
+        raise ValueError(
+            f"{label} {spec!r}: {kind} scenes have no lane nodes, which a map model reads; "
+            "train a mapless model on it (--input mapless) or give a source with a map"
+        )
+    if kind != "synthetic":
+        if not arg:
+            raise ValueError(f"{label}: data source {kind!r} needs an argument: {kind}:...")
+        return spec
+    params = parse_params(arg)
+    valid = [n for n in inspect.signature(_source_class(kind)).parameters if n != "self"]
+    unknown = sorted(set(params) - set(valid))
+    if unknown:
+        raise ValueError(
+            f"{label} {spec!r}: unknown parameter {', '.join(unknown)}; "
+            f"{kind} takes {', '.join(valid)}"
+        )
+    return spec
+
+
+def open_source(spec: str) -> SceneSource:
+    """Open the scene source a spec names (see the module docstring)."""
+    check_source(spec, label="source")
+    kind, arg = _kind_and_arg(spec)
+    cls = _source_class(kind)
     if kind == "synthetic":
         return cls(**parse_params(arg))
-    if not arg:
-        raise ValueError(f"data source {kind!r} needs an argument: {kind}:...")
     return cls(arg)

@@ -27,12 +27,15 @@ from fokd_pyg.distill.distiller import Distiller, declared
 from fokd_pyg.distill.output import MODE_MATCHINGS
 from fokd_pyg.distill.schedule import Constant, parse_schedule
 from fokd_pyg.distill.teacher_cache import (
+    CACHE_VERSION,
     TeacherAnnotated,
     build_teacher_cache,
     teacher_outputs_from_batch,
 )
 from fokd_pyg.files import file_digest
 from fokd_pyg.training import TrainConfig, build_model, load_trained, train, trained_config
+from fokd_pyg.training.errors import UserError
+from fokd_pyg.training.options import FROM_RECIPE, check_fields, option
 from fokd_pyg.training.warm_start import warm_start
 
 __all__ = ["DistillObjective", "DistillOptions", "distill", "distilled_run_config"]
@@ -42,8 +45,12 @@ __all__ = ["DistillObjective", "DistillOptions", "distill", "distilled_run_confi
 class DistillOptions:
     """What ``fokd distill`` adds to a training configuration.
 
+    Every field is declared with :func:`~fokd_pyg.training.options.option` (help, check,
+    flag) and checked on construction; ``fokd distill`` builds its flags from them.
+
     Attributes:
-        teacher: Path of the teacher's checkpoint (``fokd train --input map``).
+        teacher: Path of the teacher's checkpoint (``fokd train --input map``; ``.pt`` or
+            ``.safetensors``).
         taps: Feature taps to distil (None: the teacher's ``distill_taps``).
         lambda_fd: Feature-KD weight schedule spec (see :mod:`fokd_pyg.distill.schedule`);
             None: the teacher's ``paper_schedules[0]``.
@@ -66,27 +73,39 @@ class DistillOptions:
             the student, separates what the map adds from what distillation alone does).
     """
 
-    teacher: str
-    taps: list[str] | None = None
-    lambda_fd: str | None = None
-    lambda_od: str | None = None
-    decay: bool = True
-    feature_kd: bool = True
-    output_kd: bool = True
-    variational: bool = True
-    cache_teacher: bool = False
-    num_samples: int = 1
-    tau: float = 0.5
-    mode_kd: bool = True
-    mode_matching: str = "index"
-    init_from_teacher: bool = False
-    mapless_teacher: bool = False
+    teacher: str = option(help="teacher checkpoint (.pt or .safetensors)", required=True)
+    taps: list[str] | None = option(
+        None, "features to distil, comma-separated", "names", shown="the backbone's distill_taps"
+    )
+    lambda_fd: str | None = option(
+        None, "feature-KD weight schedule, e.g. 10,0.1@10", "schedule", shown=FROM_RECIPE
+    )
+    lambda_od: str | None = option(
+        None, "output-KD weight schedule, e.g. 1,0.1@10,0.01@20", "schedule",
+        shown=FROM_RECIPE,
+    )  # fmt: skip
+    decay: bool = option(True, "constant weights (their epoch-0 values)", "bool")
+    feature_kd: bool = option(True, "no feature KD", "bool")
+    output_kd: bool = option(True, "no output KD", "bool")
+    variational: bool = option(True, "plain L2 feature KD", "bool")
+    cache_teacher: bool = option(False, "precompute the teacher once", "bool")
+    num_samples: int = option(1, "teacher samples per mode for output KD", "positive_int")
+    tau: float = option(0.5, "mode cross-entropy temperature", "positive_float")
+    mode_kd: bool = option(True, "output KD without the mode cross-entropy", "bool")
+    mode_matching: str = option(
+        "index", "output KD pairs mode i with teacher mode i (index, the method), with the "
+        "nearest free teacher mode (trajectory), or each teacher sample with the nearest "
+        "student mode (winner)", "choice", choices=MODE_MATCHINGS,
+    )  # fmt: skip
+    init_from_teacher: bool = option(
+        False, "start the student from the teacher's weights where name and shape agree", "bool"
+    )
+    mapless_teacher: bool = option(
+        False, "the teacher is a mapless model (the self-distillation control)", "bool"
+    )
 
     def __post_init__(self) -> None:
-        if self.mode_matching not in MODE_MATCHINGS:
-            raise ValueError(
-                f"mode_matching must be one of {MODE_MATCHINGS}, got {self.mode_matching!r}"
-            )
+        check_fields(self)
 
 
 class DistillObjective(nn.Module):
@@ -130,8 +149,8 @@ class DistillObjective(nn.Module):
 
 def _schedules(options: DistillOptions, teacher: nn.Module) -> tuple[Any, Any]:
     default_fd, default_od = declared(teacher, "paper_schedules", "teacher")
-    fd = parse_schedule(options.lambda_fd or default_fd)
-    od = parse_schedule(options.lambda_od or default_od)
+    fd = parse_schedule(default_fd if options.lambda_fd is None else options.lambda_fd)
+    od = parse_schedule(default_od if options.lambda_od is None else options.lambda_od)
     if not options.decay:
         fd, od = Constant(fd(0)), Constant(od(0))
     return fd, od
@@ -145,11 +164,23 @@ def _dataset_key(dataset: Any) -> Any:
     return {"dataset": getattr(base, "key", repr(base)), "n": len(dataset), "subset": subset}
 
 
-def student_config(config: TrainConfig, teacher_config: TrainConfig) -> TrainConfig:
-    """``config`` with the teacher's backbone, modes and arguments and mapless input."""
+def student_config(
+    config: TrainConfig, teacher_config: TrainConfig, teacher: str = "the teacher"
+) -> TrainConfig:
+    """``config`` with the teacher's backbone arguments and mapless input.
+
+    Raises:
+        UserError: when ``config``'s backbone or number of modes is not the teacher's
+            (naming both): the student is the teacher's architecture without the map.
+    """
+    for name, flag in (("backbone", "--backbone"), ("num_modes", "--num-modes")):
+        mine, theirs = getattr(config, name), getattr(teacher_config, name)
+        if mine != theirs:
+            raise UserError(
+                f"{flag} {mine} differs from teacher {teacher}'s {name} {theirs}; the "
+                f"student must have its teacher's {name} (leave {flag} out to take it)"
+            )
     out = copy.deepcopy(config)
-    out.backbone = teacher_config.backbone
-    out.num_modes = teacher_config.num_modes
     out.model_kwargs = {**teacher_config.model_kwargs, **config.model_kwargs}
     out.input = "mapless"
     return out
@@ -174,25 +205,38 @@ def distilled_run_config(
         raise ValueError(
             f"teacher checkpoint {options.teacher} is a {teacher_config.input} model; {hint}"
         )
-    out = student_config(config, teacher_config)
+    out = student_config(config, teacher_config, options.teacher)
     # the teacher's bytes, not only its path, define the run: a teacher retrained in
     # place must not let an old student pass for its own
     out.distill = {**asdict(options), "teacher_sha1": file_digest(options.teacher)}
     return out
 
 
-def distill(config: TrainConfig, options: DistillOptions, resume: bool = False) -> dict[str, Any]:
-    """Distil the teacher of ``options`` into a mapless student trained by ``config``."""
+def distill(
+    config: TrainConfig,
+    options: DistillOptions,
+    resume: bool = False,
+    overwrite: bool = False,
+    wait: bool = False,
+) -> dict[str, Any]:
+    """Distil the teacher of ``options`` into a mapless student trained by ``config``.
+
+    ``config.backbone`` and ``config.num_modes`` must be the teacher's. ``resume``,
+    ``overwrite`` and ``wait`` are :func:`~fokd_pyg.training.loop.train`'s; the run
+    folder may not be the teacher's folder. The teacher is loaded once the run folder
+    and the config have been checked.
+    """
     if config.init_from:
-        raise ValueError(
+        raise UserError(
             f"distill: init_from={config.init_from!r} is for plain training; a student "
             "starts from its teacher with init_from_teacher (fokd distill --init-from-teacher)"
         )
-    teacher, teacher_config = load_trained(options.teacher, config.device)
-    config = distilled_run_config(config, options, teacher_config)
-    fd, od = _schedules(options, teacher)
+    config = distilled_run_config(config, options)
 
     def factory(cfg: TrainConfig, train_set: Any) -> nn.Module:
+        with torch.random.fork_rng(devices=[]):  # the student's init does not depend on it
+            teacher, _ = load_trained(options.teacher, config.device)
+        fd, od = _schedules(options, teacher)
         student = build_model(cfg).to(config.device)
         if options.init_from_teacher:
             done = warm_start(student, teacher)
@@ -218,7 +262,7 @@ def distill(config: TrainConfig, options: DistillOptions, resume: bool = False) 
         cache = None
         if options.cache_teacher:
             key = {
-                "version": 1,
+                "version": CACHE_VERSION,
                 "teacher": file_digest(options.teacher),
                 "data": _dataset_key(train_set),
                 "taps": list(distiller.feature_taps),
@@ -229,4 +273,5 @@ def distill(config: TrainConfig, options: DistillOptions, resume: bool = False) 
         return DistillObjective(distiller, cache)
 
     torch.manual_seed(config.seed)
-    return train(config, factory, resume=resume)
+    reads = {"teacher": options.teacher}
+    return train(config, factory, resume=resume, overwrite=overwrite, wait=wait, reads=reads)

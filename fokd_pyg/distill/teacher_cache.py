@@ -7,6 +7,11 @@ the graph: :func:`build_teacher_cache` runs it once over a dataset and stores, p
 ``pi``, in a compact dtype (float16 by default), in one file written atomically and
 keyed by the SHA-1 of the teacher checkpoint file and the dataset's cache key.
 
+The file carries a SHA-256 of its tensors (:func:`tensors_digest`: names, dtypes,
+shapes and bytes). A cache whose tensors do not match it, or hold a NaN or infinite
+value, is rebuilt with a warning naming the file; a teacher that outputs non-finite
+values is an error naming the scenes.
+
 :class:`TeacherAnnotated` wraps the dataset and attaches the cached rows to each
 graph's ``agent`` store (``teacher/<name>``); PyG's collation then concatenates them in
 the batch's agent order, and :func:`teacher_outputs_from_batch` turns a batch back into
@@ -15,6 +20,7 @@ the ``{"taps": ..., "out": ...}`` the :class:`~fokd_pyg.distill.Distiller` accep
 
 from __future__ import annotations
 
+import hashlib
 import json
 import os
 import warnings
@@ -35,11 +41,31 @@ __all__ = [
     "TeacherCache",
     "build_teacher_cache",
     "teacher_outputs_from_batch",
+    "tensors_digest",
 ]
 
-CACHE_VERSION = 1
+#: Format of the cache file (part of the key ``fokd distill`` gives it).
+CACHE_VERSION = 2
 _OUTPUTS = ("loc", "scale", "pi")
 _PREFIX = "teacher_"
+
+
+def tensors_digest(fields: dict[str, Tensor], ptr: Tensor) -> str:
+    """SHA-256 over the names, dtypes, shapes and bytes of ``fields`` (sorted) and ``ptr``."""
+    digest = hashlib.sha256()
+    for name, value in [*sorted(fields.items()), ("ptr", ptr)]:
+        value = value.detach().cpu().contiguous()
+        digest.update(f"{name}\0{value.dtype}\0{list(value.shape)}\0".encode())
+        digest.update(value.reshape(-1).view(torch.uint8).numpy().tobytes())
+    return digest.hexdigest()
+
+
+def _non_finite(fields: dict[str, Tensor]) -> str | None:
+    """The first float field holding a NaN or an infinity, else None."""
+    for name, value in sorted(fields.items()):
+        if value.is_floating_point() and not torch.isfinite(value).all():
+            return name
+    return None
 
 
 class TeacherCache:
@@ -57,24 +83,45 @@ class TeacherCache:
         return {name: value[a:b] for name, value in self.fields.items()}
 
     def save(self, path: Path) -> None:
+        """Write the cache and its :func:`tensors_digest` to ``path`` (atomically)."""
+        payload = {
+            "fields": self.fields,
+            "ptr": self.ptr,
+            "key": json.dumps(self.key),
+            "sha256": tensors_digest(self.fields, self.ptr),
+        }
         with atomic_write(path) as f:
-            torch.save({"fields": self.fields, "ptr": self.ptr, "key": json.dumps(self.key)}, f)
+            torch.save(payload, f)
 
     @classmethod
     def load(cls, path: Path, key: dict[str, Any]) -> TeacherCache | None:
-        """The cache at ``path`` if it is readable and was built for ``key``; else None
-        (with a warning naming the file when it exists but is corrupt or stale)."""
+        """The cache at ``path`` if it is readable, was built for ``key``, matches its
+        checksum and is finite; else None (with a warning naming the file and the reason
+        when the file exists)."""
         if not path.is_file():
             return None
         try:
             raw = torch.load(path, map_location="cpu", weights_only=True)
             stored = json.loads(raw["key"])
-            fields, ptr = raw["fields"], raw["ptr"]
+            fields, ptr, checksum = raw["fields"], raw["ptr"], raw["sha256"]
         except Exception as exc:  # corrupt or truncated file
             warnings.warn(f"teacher cache {path} is unreadable ({exc}); rebuilding", stacklevel=2)
             return None
         if stored != key:
             warnings.warn(f"teacher cache {path} is stale (other key); rebuilding", stacklevel=2)
+            return None
+        if tensors_digest(fields, ptr) != checksum:
+            warnings.warn(
+                f"teacher cache {path} fails its checksum (tensors changed); rebuilding",
+                stacklevel=2,
+            )
+            return None
+        bad = _non_finite(fields)
+        if bad is not None:
+            warnings.warn(
+                f"teacher cache {path}: field {bad!r} holds NaN or infinite values; rebuilding",
+                stacklevel=2,
+            )
             return None
         return cls(fields, ptr, stored)
 
@@ -140,12 +187,24 @@ def build_teacher_cache(
             chunks.setdefault(f"mask/{name}", []).append(mask.to("cpu"))
         for name in _OUTPUTS:
             chunks.setdefault(f"out/{name}", []).append(out[name].detach().to("cpu", dtype))
+        _check_finite(chunks, batch, path)
     sizes = torch.cat(counts) if counts else torch.zeros(0, dtype=torch.long)
     ptr = torch.cat([torch.zeros(1, dtype=torch.long), sizes.long().cumsum(0)])
     fields = {name: torch.cat(parts) for name, parts in chunks.items()}
     cache = TeacherCache(fields, ptr, key)
     cache.save(path)
     return cache
+
+
+def _check_finite(chunks: dict[str, list[Tensor]], batch: Any, path: Path) -> None:
+    """Refuse a teacher whose latest batch of taps or outputs is not finite."""
+    bad = _non_finite({name: parts[-1] for name, parts in chunks.items()})
+    if bad is not None:
+        ids = ", ".join(map(str, getattr(batch, "scene_id", None) or []))
+        raise ValueError(
+            f"teacher cache {path}: the teacher's {bad!r} is NaN or infinite on scenes {ids} "
+            "(in the cache's dtype); check the teacher checkpoint"
+        )
 
 
 class TeacherAnnotated(torch.utils.data.Dataset):

@@ -138,10 +138,12 @@ def _run_one(config: TrainConfig, options: DistillOptions | None) -> float:
     if state == "finished":
         return 0.0
     resume = state == "partial"
+    # a folder of another run is trained afresh; one another process trains is waited for
+    flags = {"resume": resume, "overwrite": not resume, "wait": True}
     if options is None:
-        train(config, resume=resume)
+        train(config, **flags)
     else:
-        distill(config, options, resume=resume)
+        distill(config, options, **flags)
     return time.perf_counter() - start
 
 

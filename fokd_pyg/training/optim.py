@@ -1,11 +1,18 @@
 """HiVT's optimiser: AdamW with weight decay on weights of Linear / Conv / attention /
-recurrent layers only, and cosine annealing stepped per epoch."""
+recurrent layers only, and cosine annealing stepped per epoch.
+
+A run resumed with another number of epochs keeps its cosine schedule exact:
+:func:`retarget_schedule` re-anchors it at the resumed epoch, so that every later epoch
+gets the learning rate a run started with the new number of epochs has at that epoch.
+"""
 
 from __future__ import annotations
 
+import math
+
 from torch import nn, optim
 
-__all__ = ["build_optimizer", "decay_groups"]
+__all__ = ["build_optimizer", "decay_groups", "retarget_schedule"]
 
 _DECAY_MODULES = (
     nn.Linear,
@@ -52,3 +59,16 @@ def build_optimizer(
     )
     scheduler = optim.lr_scheduler.CosineAnnealingLR(optimizer, T_max=max(epochs, 1))
     return optimizer, scheduler
+
+
+def retarget_schedule(scheduler: optim.lr_scheduler.CosineAnnealingLR, epochs: int) -> None:
+    """Make ``scheduler`` anneal over ``epochs`` from its current epoch on: each param
+    group's learning rate is set to the closed-form cosine value at the current epoch
+    for ``T_max = epochs`` (later steps follow that cosine)."""
+    scheduler.T_max = max(epochs, 1)
+    epoch = min(scheduler.last_epoch, scheduler.T_max)
+    weight = (1 + math.cos(math.pi * epoch / scheduler.T_max)) / 2
+    groups = scheduler.optimizer.param_groups
+    for group, base in zip(groups, scheduler.base_lrs):
+        group["lr"] = scheduler.eta_min + (base - scheduler.eta_min) * weight
+    scheduler._last_lr = [group["lr"] for group in groups]

@@ -14,11 +14,13 @@ from fokd_pyg.data.dataset import SceneGraphDataset
 from fokd_pyg.data.registry import open_source
 from fokd_pyg.nn.registry import build_backbone
 from fokd_pyg.training.config import TrainConfig
+from fokd_pyg.training.errors import UserError
 
 __all__ = ["build_model", "load_dataset", "seed_everything"]
 
 
 def seed_everything(seed: int) -> None:
+    """Seed Python's, numpy's and torch's global generators."""
     random.seed(seed)
     np.random.seed(seed)
     torch.manual_seed(seed)
@@ -35,10 +37,21 @@ def build_model(config: TrainConfig, input: str | None = None) -> nn.Module:
 
 
 def load_dataset(
-    spec: str, config: TrainConfig, limit: int | None = None, progress: bool = True
+    spec: str,
+    config: TrainConfig,
+    limit: int | None = None,
+    progress: bool = True,
+    label: str = "data",
 ) -> Any:
-    """The cached graph dataset of source ``spec`` (first ``limit`` scenes when given)."""
+    """The cached graph dataset of source ``spec`` (first ``limit`` scenes when given).
+
+    Raises:
+        UserError: naming ``label`` (the option that gave ``spec``) when the source has
+            no scenes, before any graph is built.
+    """
     source = open_source(spec)
+    if len(source) == 0:
+        raise UserError(f"{label} {spec!r} has no scenes")
     graph_kwargs = {"radius": config.radius, "proxy_stride": config.proxy_stride}
     dataset = SceneGraphDataset(
         source,

@@ -1,4 +1,5 @@
-"""Tests for fokd_pyg/checkpoint.py: atomic writes, corrupt files, RNG round trips."""
+"""Tests for fokd_pyg/training/checkpoint.py: atomic weights-only writes, corrupt files,
+RNG round trips."""
 
 from __future__ import annotations
 
@@ -8,6 +9,7 @@ import pytest
 import torch
 
 from fokd_pyg.training.checkpoint import load_checkpoint, rng_state, save_checkpoint, set_rng_state
+from fokd_pyg.training.errors import CheckpointError
 
 
 def test_round_trip_and_no_temp_files(tmp_path: Path) -> None:
@@ -32,12 +34,19 @@ def test_failed_write_keeps_previous_checkpoint(tmp_path: Path) -> None:
 def test_corrupt_checkpoint_names_the_file(tmp_path: Path) -> None:
     path = tmp_path / "last.pt"
     path.write_bytes(b"not a checkpoint")
-    with pytest.raises(RuntimeError, match="last.pt"):
+    with pytest.raises(CheckpointError, match="last.pt is unreadable or corrupt"):
         load_checkpoint(path)
 
 
-def test_rng_state_round_trip() -> None:
-    state = rng_state()
-    first = torch.rand(3)
-    set_rng_state(state)
-    assert torch.equal(torch.rand(3), first)
+def test_rng_state_round_trip_through_a_weights_only_file(tmp_path: Path) -> None:
+    import random
+
+    import numpy as np
+
+    path = save_checkpoint(tmp_path / "rng.pt", {"rng": [rng_state()]})
+    first = (torch.rand(3), np.random.rand(3), random.random())
+    # the default torch.load (weights-only on torch >= 2.6) reads it
+    set_rng_state(torch.load(path)["rng"][0])
+    again = (torch.rand(3), np.random.rand(3), random.random())
+    assert torch.equal(again[0], first[0])
+    assert np.array_equal(again[1], first[1]) and again[2] == first[2]

@@ -1,4 +1,4 @@
-"""Tests for fokd_pyg/train.py: resume, logs, checkpoints, and DDP against one process."""
+"""Tests for fokd_pyg/training/loop.py: resume, logs, checkpoints, and DDP against one process."""
 
 from __future__ import annotations
 
@@ -69,7 +69,8 @@ def test_resume_continues_bit_for_bit(
 
     def save_then_crash(path, payload):  # type: ignore[no-untyped-def]
         real_save(path, payload)
-        saves.append(payload["epoch"])
+        if Path(path).name == "last.pt":
+            saves.append(payload["epoch"])
         if len(saves) == 2:
             raise _Interrupt
 
