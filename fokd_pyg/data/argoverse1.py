@@ -19,10 +19,14 @@ What a scene holds, and the choices made where the source is silent:
 * lanes: ``lane_start``, ``lane_vec`` -> ``lane_vector``, ``lane_id``,
   ``lane_intersection`` -> ``is_intersection``, ``lane_turn`` -> ``turn_direction``,
   ``lane_control`` -> ``traffic_control``.
-* ``lane_edges``: the file has no lane connectivity. With ``within_lane_edges=True``
-  (default) the only relations that are certain are derived: ``successor`` from each
-  segment to the next segment of the same lane, and ``predecessor`` the reverse. There
-  are no edges between lanes and no ``left`` / ``right`` relations.
+* ``lane_edges``: the file has no lane connectivity. With ``lane_topology=True``
+  (default) all four relations are rebuilt from the geometry by
+  :func:`fokd_pyg.data.lane_topology.rebuild_lane_edges`: ``successor`` / ``predecessor``
+  within lanes and between lanes whose ends meet (within 1 cm), ``left`` / ``right``
+  between lanes that run beside each other (see that module for the rule). With
+  ``lane_topology=False`` and ``within_lane_edges=True`` only the relations that are
+  certain are derived: ``successor`` from each segment to the next segment of the same
+  lane, and ``predecessor`` the reverse; with both False there are none.
 * ``scene_id`` is ``f"av1-{split}-{seq_id}"`` (``split`` is ``train``/``val``, or the file's
   stem for another path); ``source`` is the ``.npz`` path; ``city`` is ``PIT``/``MIA``.
 
@@ -42,6 +46,7 @@ from typing import Any
 
 import numpy as np
 
+from fokd_pyg.data.lane_topology import TOPOLOGY_VERSION, rebuild_lane_edges
 from fokd_pyg.data.source import data_root
 from fokd_pyg.files import file_digest
 from fokd_pyg.scene import AgentType, Scene, SceneError
@@ -96,13 +101,17 @@ class Argoverse1Mini:
         split_or_path: ``"train"`` or ``"val"`` (resolved under
             ``$FOKD_DATA/argoverse1_mini/``), or a path to such an ``.npz``.
         within_lane_edges: derive successor / predecessor edges between consecutive
-            segments of a lane (the file has no other lane connectivity).
+            segments of a lane (used when ``lane_topology`` is False).
+        lane_topology: rebuild successor / predecessor / left / right edges within and
+            between lanes from the geometry (the file has no lane connectivity).
 
     The arrays are loaded on first use and kept in memory (train: about 115 MB); they
     are not pickled with the source, so worker processes reload the file themselves.
     """
 
-    def __init__(self, split_or_path: str, within_lane_edges: bool = True) -> None:
+    def __init__(
+        self, split_or_path: str, within_lane_edges: bool = True, lane_topology: bool = True
+    ) -> None:
         if split_or_path in _SPLITS:
             root = data_root()
             if root is None:
@@ -120,6 +129,7 @@ class Argoverse1Mini:
             raise FileNotFoundError(f"Argoverse 1 mini file not found: {path}")
         self.path = path.resolve()
         self.within_lane_edges = within_lane_edges
+        self.lane_topology = lane_topology
         self.name = f"av1-mini-{self.split}"
         self._data: dict[str, np.ndarray] | None = None
         self._len: int | None = None
@@ -196,6 +206,11 @@ class Argoverse1Mini:
         a0, a1 = int(d["agent_ptr"][s]), int(d["agent_ptr"][s + 1])
         l0, l1 = int(d["lane_ptr"][s]), int(d["lane_ptr"][s + 1])
         lane_id = d["lane_id"][l0:l1].astype(np.int64)
+        lane_start, lane_vector = d["lane_start"][l0:l1].copy(), d["lane_vec"][l0:l1].copy()
+        if self.lane_topology:
+            edges = rebuild_lane_edges(lane_start, lane_vector, lane_id)
+        else:
+            edges = within_lane_edges(lane_id) if self.within_lane_edges else {}
         scene = Scene(
             scene_id=f"av1-{self.split}-{int(d['scene_id'][s])}",
             positions=d["agent_xy"][a0:a1].copy(),
@@ -204,13 +219,13 @@ class Argoverse1Mini:
             focal=0,
             num_obs=NUM_OBS,
             av=None,
-            lane_start=d["lane_start"][l0:l1].copy(),
-            lane_vector=d["lane_vec"][l0:l1].copy(),
+            lane_start=lane_start,
+            lane_vector=lane_vector,
             lane_id=lane_id,
             is_intersection=d["lane_intersection"][l0:l1].copy(),
             turn_direction=d["lane_turn"][l0:l1].astype(np.int64),
             traffic_control=d["lane_control"][l0:l1].copy(),
-            lane_edges=within_lane_edges(lane_id) if self.within_lane_edges else {},
+            lane_edges=edges,
             dt=0.1,
             city=str(d["city"][s]),
             source=str(self.path),
@@ -227,6 +242,7 @@ class Argoverse1Mini:
             "path": str(self.path),
             "sha1": file_digest(self.path),
             "within_lane_edges": self.within_lane_edges,
+            "lane_topology": TOPOLOGY_VERSION if self.lane_topology else False,
         }
 
     def __getstate__(self) -> dict[str, Any]:

@@ -11,13 +11,15 @@ Inputs are a scene's segments: ``lane_start [S, 2]``, ``lane_vector [S, 2]`` and
 Successors (:func:`successor_pairs`)
     Lane ``b`` succeeds lane ``a`` (``a != b``) when the end of ``a``'s last segment and
     the start of ``b``'s first segment lie within ``tolerance`` (1 cm) of each other.
-    Map lanes that continue one another share the end node, so the distance is zero up
-    to float32 rounding; a lane whose successor lies outside the scene's map cut has none.
+    In the Argoverse maps a lane begins exactly where the lane before it ends, so the
+    distance is zero up to float32 rounding; a lane whose successor lies outside the
+    scene's map cut gets none.
 
 Left / right neighbours (:func:`neighbour_pairs`)
     Every segment ``i`` of lane ``a`` (midpoint ``m``, unit direction ``u``, left normal
-    ``n``) is compared with every segment ``j`` of the other lanes. It *sees* lane ``b``
-    on its left (right) when some segment ``j`` of ``b``
+    ``n``) is compared with the segments ``j`` of the other lanes whose bounding boxes
+    come within reach (a shapely ``STRtree`` finds them). It *sees* lane ``b`` on its
+    left (right) when some segment ``j`` of ``b``
 
     * runs parallel: the angle between ``u`` and ``j``'s direction is at most
       ``heading_tol_deg``, or antiparallel (within the same tolerance of 180 degrees)
@@ -30,7 +32,9 @@ Left / right neighbours (:func:`neighbour_pairs`)
     The *support* of ``b`` on that side is the summed length of ``a``'s segments that see
     it. Lane ``b`` is ``a``'s left (right) neighbour when its support is at least
     ``min_share`` of the shorter of the two lanes; among several such lanes on a side the
-    one with the largest support wins (at most one neighbour per side, as in the maps).
+    one with the largest support wins (ties: the lower lane number), so a lane has at
+    most one neighbour per side, as in the maps. :class:`NeighbourRule` holds the
+    parameters and their defaults.
     Antiparallel neighbours are only ever left neighbours: in right-hand traffic the
     oncoming lane lies to the left, and both Argoverse maps record it as the
     ``l_neighbor_id`` (two opposing lanes name each other as left neighbour).
@@ -39,7 +43,8 @@ Segment-level edges (:func:`lane_pair_edges`, :func:`side_edges`)
     ``successor`` chains the segments of each lane and joins the last segment of a lane
     to the first segment of each successor lane; ``predecessor`` is its reverse;
     ``left`` / ``right`` join every segment of a lane to the segment of its neighbour lane
-    whose midpoint is nearest (the rule of :mod:`fokd_pyg.data.argoverse2`). Edges are
+    whose midpoint is nearest (the first such segment on a tie; the rule of
+    :mod:`fokd_pyg.data.argoverse2`). Edges are
     sorted by (source, target) and free of duplicates.
 
 :func:`edge_scores` compares rebuilt lane-level pairs with true ones (precision, recall).
@@ -83,7 +88,7 @@ class NeighbourRule:
     """
 
     heading_tol_deg: float = 15.0
-    min_offset: float = 2.0
+    min_offset: float = 1.5
     max_offset: float = 5.0
     longitudinal_slack: float = 0.5
     min_share: float = 0.7
@@ -156,6 +161,8 @@ def neighbour_pairs(
         ``{"left": [2, P], "right": [2, Q]}`` int64 pairs ``(a, b)``: lane ``b`` is the
         left (right) neighbour of lane ``a``; lanes numbered by :func:`lane_ranges`.
     """
+    import shapely
+
     rule = rule or NeighbourRule()
     first, stop = lane_ranges(lane_id)
     num_lanes = first.size
@@ -165,59 +172,34 @@ def neighbour_pairs(
     start, vec, length, unit = _segment_frame(lane_start, lane_vector)
     seg_lane = np.repeat(np.arange(num_lanes), stop - first)
     mid = start + 0.5 * vec
-    normal = np.stack([-unit[:, 1], unit[:, 0]], axis=1)
     lane_len = np.add.reduceat(length, first)
-    ends = np.concatenate([start, start + vec])
-    ends_lane = np.concatenate([seg_lane, seg_lane])
-    lo = np.full((num_lanes, 2), np.inf)
-    hi = np.full((num_lanes, 2), -np.inf)
-    np.minimum.at(lo, ends_lane, ends)
-    np.maximum.at(hi, ends_lane, ends)
+    # candidate pairs: segment j's bounding box within reach of segment i's midpoint (the
+    # conditions below are then tested exactly), on another lane
+    end = start + vec
+    tree = shapely.STRtree(shapely.box(*np.minimum(start, end).T, *np.maximum(start, end).T))
     reach = rule.max_offset + rule.longitudinal_slack
+    i, j = tree.query(shapely.box(*(mid - reach).T, *(mid + reach).T))
+    cos = np.einsum("pd,pd->p", unit[i], unit[j])
     cos_tol = float(np.cos(np.radians(rule.heading_tol_deg)))
-    sq = np.maximum(length**2, 1e-24)
-
-    # support[a, b, side]: side 0 = left, 1 = right
-    found_a: list[np.ndarray] = []
-    found_b: list[np.ndarray] = []
-    found_side: list[np.ndarray] = []
-    found_len: list[np.ndarray] = []
-    for a in range(num_lanes):
-        near = (lo[:, 0] <= hi[a, 0] + reach) & (hi[:, 0] >= lo[a, 0] - reach)
-        near &= (lo[:, 1] <= hi[a, 1] + reach) & (hi[:, 1] >= lo[a, 1] - reach)
-        near[a] = False
-        if not near.any():
-            continue
-        cand = np.flatnonzero(near[seg_lane])
-        own = np.arange(first[a], stop[a])
-        rel = mid[own, None, :] - start[None, cand, :]  # [n, c, 2]
-        t = np.einsum("ncd,cd->nc", rel, vec[cand]) / sq[cand][None]
-        slack = rule.longitudinal_slack / np.maximum(length[cand], 1e-12)[None]
-        on_segment = (t >= -slack) & (t <= 1.0 + slack)
-        foot = start[None, cand] + np.clip(t, 0.0, 1.0)[..., None] * vec[None, cand]
-        off = foot - mid[own, None, :]
-        lateral = np.einsum("ncd,nd->nc", off, normal[own])
-        cos = unit[own] @ unit[cand].T
-        parallel = cos >= cos_tol
-        anti = cos <= -cos_tol if rule.opposite else np.zeros_like(parallel)
-        band = (np.abs(lateral) >= rule.min_offset) & (np.abs(lateral) <= rule.max_offset)
-        base = on_segment & band
-        left = base & (lateral > 0) & (parallel | anti)
-        right = base & (lateral < 0) & parallel
-        for side, hit in ((0, left), (1, right)):
-            n_idx, c_idx = np.nonzero(hit)
-            if n_idx.size == 0:
-                continue
-            # each own segment counts once per candidate lane
-            key = np.unique(np.stack([n_idx, seg_lane[cand[c_idx]]], axis=1), axis=0)
-            found_a.append(np.full(key.shape[0], a, np.int64))
-            found_b.append(key[:, 1].astype(np.int64))
-            found_side.append(np.full(key.shape[0], side, np.int64))
-            found_len.append(length[own[key[:, 0]]])
-    if not found_a:
+    aligned = (cos >= cos_tol) | ((cos <= -cos_tol) if rule.opposite else False)
+    keep = aligned & (seg_lane[i] != seg_lane[j])
+    i, j, parallel = i[keep], j[keep], cos[keep] >= cos_tol
+    t = np.einsum("pd,pd->p", mid[i] - start[j], vec[j]) / np.maximum(length[j] ** 2, 1e-24)
+    slack = rule.longitudinal_slack / np.maximum(length[j], 1e-12)
+    off = start[j] + np.clip(t, 0.0, 1.0)[:, None] * vec[j] - mid[i]  # to the foot
+    lateral = unit[i, 0] * off[:, 1] - unit[i, 1] * off[:, 0]  # along the left normal
+    beside = (t >= -slack) & (t <= 1.0 + slack)
+    beside &= (np.abs(lateral) >= rule.min_offset) & (np.abs(lateral) <= rule.max_offset)
+    left = beside & (lateral > 0)  # parallel, or antiparallel when rule.opposite
+    right = beside & (lateral < 0) & parallel
+    hit = left | right
+    if not hit.any():
         return empty
-    fa, fb = np.concatenate(found_a), np.concatenate(found_b)
-    fs, fl = np.concatenate(found_side), np.concatenate(found_len)
+    # each own segment counts once per (lane, side) it sees
+    seen = np.unique((i[hit] * num_lanes + seg_lane[j[hit]]) * 2 + right[hit])
+    seg, rest = np.divmod(seen, num_lanes * 2)
+    fb, fs = np.divmod(rest, 2)
+    fa, fl = seg_lane[seg], length[seg]
     flat = (fa * num_lanes + fb) * 2 + fs
     keys, inverse = np.unique(flat, return_inverse=True)
     support = np.bincount(inverse, weights=fl)
@@ -238,9 +220,13 @@ def neighbour_pairs(
 
 
 def _unique_pairs(pairs: np.ndarray) -> np.ndarray:
+    """``[2, P]`` pairs sorted by (source, target), duplicates removed."""
+    pairs = np.asarray(pairs, np.int64)
     if pairs.shape[1] == 0:
-        return pairs.astype(np.int64)
-    return np.unique(pairs.T, axis=0).T.astype(np.int64)
+        return pairs
+    base = int(pairs.max()) + 1
+    key = np.unique(pairs[0] * base + pairs[1])
+    return np.stack(np.divmod(key, base)).astype(np.int64)
 
 
 def side_edges(
@@ -252,18 +238,30 @@ def side_edges(
     """``[2, E]`` segment edges for lane-level neighbour ``pairs`` ``[2, P]``: every segment
     of lane ``a`` to the segment of lane ``b`` whose midpoint is nearest to its own."""
     first, stop = lane_ranges(lane_id)
-    start = np.asarray(lane_start, np.float64)
-    mid = start + 0.5 * np.asarray(lane_vector, np.float64)
-    src, dst = [], []
-    for a, b in np.asarray(pairs, np.int64).T:
-        own = np.arange(first[a], stop[a])
-        other = np.arange(first[b], stop[b])
-        dist = np.linalg.norm(mid[own, None] - mid[None, other], axis=-1)
-        src.append(own)
-        dst.append(other[dist.argmin(axis=1)])
-    if not src:
+    pairs = np.asarray(pairs, np.int64).reshape(2, -1)
+    if pairs.shape[1] == 0:
         return np.zeros((2, 0), np.int64)
-    return _unique_pairs(np.stack([np.concatenate(src), np.concatenate(dst)]))
+    mid = np.asarray(lane_start, np.float64) + 0.5 * np.asarray(lane_vector, np.float64)
+    a, b = pairs
+    size_a, size_b = stop[a] - first[a], stop[b] - first[b]
+    own = _ranges(first[a], size_a)  # every segment of every source lane
+    pair = np.repeat(np.arange(a.size), size_a)
+    count = size_b[pair]
+    cand = _ranges(first[b][pair], count)  # every segment of its neighbour lane
+    dist = np.linalg.norm(mid[np.repeat(own, count)] - mid[cand], axis=1)
+    group = np.repeat(np.arange(own.size), count)
+    offsets = np.r_[0, np.cumsum(count)[:-1]]
+    best = dist == np.repeat(np.minimum.reduceat(dist, offsets), count)
+    first_best = np.flatnonzero(best)
+    _, pick = np.unique(group[first_best], return_index=True)  # the first nearest one
+    return _unique_pairs(np.stack([own, cand[first_best[pick]]]))
+
+
+def _ranges(starts: np.ndarray, counts: np.ndarray) -> np.ndarray:
+    """``concatenate([arange(s, s + c) for s, c in zip(starts, counts)])``, vectorised."""
+    total = int(counts.sum())
+    shift = np.repeat(np.asarray(starts, np.int64) - (np.cumsum(counts) - counts), counts)
+    return shift + np.arange(total, dtype=np.int64)
 
 
 def lane_pair_edges(
