@@ -72,6 +72,8 @@ class LaneGCN(nn.Module):
     Taps (masks ``[N]``: agent observed at ``T_obs - 1``):
 
     * ``agent``: the actor net's output ``[N, D]``;
+    * ``map``: the actor feature entering A2A ``[N, D]``: after M2A (map-fused) for the
+      teacher, the actor net's output for the student (which it stands in for);
     * ``global``: the actor feature after A2A, the header's input ``[N, D]``;
     * ``decoder_hidden``: each mode's regression hidden feature ``[N, K, D]``.
 
@@ -145,7 +147,7 @@ class LaneGCN(nn.Module):
         self.a2a = A2A(embed_dim, embed_dim)
         self.header = Header(embed_dim, future_steps, num_modes)
         self.variance_head = nn.Linear(embed_dim, 2 * future_steps)
-        self.tap_agent, self.tap_global = Tap("agent"), Tap("global")
+        self.tap_agent, self.tap_map, self.tap_global = Tap("agent"), Tap("map"), Tap("global")
         self.tap_decoder_hidden = Tap("decoder_hidden")
 
     @property
@@ -200,6 +202,7 @@ class LaneGCN(nn.Module):
         actors = self.tap_agent(self.actor_net(inputs.features), mask)
         if self.requires_map:
             actors = self.fuse_map(data, actors, inputs)
+        actors = self.tap_map(actors, mask)
         batch, scenes = node_batch(data, "agent"), num_scenes(data)
         pos = inputs.position
         a2a = radius_edges(pos, batch, pos, batch, self.actor2actor_dist, scenes, mask, mask)
