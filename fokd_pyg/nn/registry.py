@@ -53,6 +53,7 @@ BACKBONES: dict[str, BackboneSpec] = {
     "hivt-128": BackboneSpec("fokd_pyg.nn.hivt", "HiVT", {"embed_dim": 128}),
     "vectornet": BackboneSpec("fokd_pyg.nn.vectornet", "VectorNet", {"embed_dim": 64}),
     "track-mlp": BackboneSpec("fokd_pyg.nn.track_mlp", "TrackMLP"),
+    "lanegcn": BackboneSpec("fokd_pyg.nn.lanegcn", "LaneGCN"),
 }
 
 
