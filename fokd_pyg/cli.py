@@ -388,7 +388,12 @@ def _is_user_error(exc: BaseException) -> bool:
 
 
 def _message(exc: BaseException) -> str:
-    text = exc.args[0] if isinstance(exc, KeyError) and exc.args else str(exc)
+    """The error as one line (an ``OSError`` without its ``[Errno N]`` prefix)."""
+    text: object = str(exc)
+    if isinstance(exc, KeyError) and exc.args:
+        text = exc.args[0]
+    elif isinstance(exc, OSError) and exc.strerror:
+        text = exc.strerror + (f": {exc.filename}" if exc.filename else "")
     return " ".join(str(text).split()) or type(exc).__name__
 
 

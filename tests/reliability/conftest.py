@@ -27,6 +27,14 @@ class Result(NamedTuple):
         assert self.err.startswith("fokd: error: ") and self.err.count("\n") == 1, self.err
         return self.err
 
+    def usage_error(self) -> str:
+        """The error line of a flag value argparse refused (status 2, usage + one line)."""
+        assert self.status == 2, self
+        lines = self.err.strip().splitlines()
+        assert lines[0].startswith("usage: fokd") and "Traceback" not in self.err, self.err
+        assert ": error: argument " in lines[-1], self.err
+        return lines[-1]
+
 
 Fokd = Callable[..., Result]
 
@@ -37,7 +45,10 @@ def fokd(capsys: pytest.CaptureFixture[str]) -> Fokd:
 
     def run(*argv: object) -> Result:
         capsys.readouterr()
-        status = main([str(a) for a in argv])
+        try:
+            status = main([str(a) for a in argv])
+        except SystemExit as exc:  # argparse refuses a flag value
+            status = exc.code if isinstance(exc.code, int) else 1
         captured = capsys.readouterr()
         return Result(status, captured.out, captured.err)
 
