@@ -8,7 +8,8 @@ over the 14 relations of :mod:`~fokd_pyg.nn.lanegcn.lane_graph` (``A_r`` sums, n
 normalisation): exactly :class:`torch_geometric.nn.RGCNConv` with ``aggr="add"``, no
 bias, its ``root`` weight as ``W_0`` and ``weight[r]`` as ``W_r`` (each ``[D, D]``, applied
 as ``x @ W``, the transpose of an ``nn.Linear`` weight). A relation with no edge
-contributes nothing, so a scene without lane -> lane edges still runs.
+contributes nothing, so a scene without lane -> lane edges still runs (the official map
+network instead returns no node at all when the batch has no ``2^(S-1)``-step path).
 
 :class:`LaneConvStack` is four such layers: M2M is one, and :class:`MapNet` is the node
 embedding ``relu(PointEmbed(ctr) + PointEmbed(feat))`` followed by another.

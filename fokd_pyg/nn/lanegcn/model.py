@@ -53,8 +53,11 @@ class LaneGCN(nn.Module):
     parameters at ``D = 128``, ``T = 30``) reads each mode's hidden feature (the
     ``decoder_hidden`` tap) and gives per-axis Gaussian standard deviations
     ``ELU + 1 + min_scale`` read directly in the agent's frame, the same way for the
-    teacher and the student. It is trained by the library's Gaussian NLL; ``loc`` and
-    ``pi`` do not depend on it, and it has no official weights.
+    teacher and the student. It is trained by the library's Gaussian NLL (the loss of
+    :class:`~fokd_pyg.training.objective.PredictionObjective` and of the distiller's
+    prediction term); ``loc`` and ``pi`` do not depend on it, and it has no official
+    weights. LaneGCN's own loss, which trains only ``loc`` and ``pi``, is
+    :func:`~.loss.lanegcn_loss`.
 
     Parameters (official counts, ``D = 128``, ``K = 6``, ``T = 30``): teacher 3,701,161
     (actor net 422,720, map net 1,084,672, A2M 282,624, M2M 1,050,624, M2A 265,472,
