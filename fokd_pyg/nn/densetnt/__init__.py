@@ -1,0 +1,13 @@
+"""DenseTNT on PyG: the goal-based, map-based teacher and its mapless student.
+
+DenseTNT (Gu et al., ICCV 2021): polyline subgraphs, agent-to-lane fusion and a two-head
+global graph (split per head into FOKD's equivalent agent / map features), then lane
+scoring, sparse and dense goals, a ``K``-goal set chosen by stochastic optimisation and
+trajectory completion (:class:`DenseTNT`).
+"""
+
+from __future__ import annotations
+
+from fokd_pyg.nn.densetnt.model import DenseTNT
+
+__all__ = ["DenseTNT"]

@@ -1,0 +1,179 @@
+"""Tests for the DenseTNT teacher: parameter counts, the outputs goal KD reads, frames,
+batching, the official padding mode and the training loss."""
+
+from __future__ import annotations
+
+import copy
+import math
+
+import pytest
+import torch
+from torch_geometric.data import Batch
+
+from fokd_pyg.distill.goal_heatmap import (
+    GoalHeatmapDistillation,
+    GoalKDWarning,
+    cell_probability,
+)
+from fokd_pyg.graph import SceneGraph
+from fokd_pyg.nn.densetnt import DenseTNT
+from fokd_pyg.nn.frames import rotate_into
+from fokd_pyg.nn.taps import TapRecorder
+
+#: Modules of the official Argoverse 1 model that are built but never run.
+NEVER_USED = {
+    "point_level_sub_graph.layers_3": 768,
+    "point_level_sub_graph.layers_4": 148_608,
+    "point_level_cross_attention": 49_536,
+    "laneGCN_L2L": 49_536,
+    "laneGCN_L2A": 49_536,
+    "decoder.decoder": 17_026,
+    "decoder.goals_2D_decoder": 50_049,
+}
+
+
+def _count(model: torch.nn.Module) -> int:
+    return sum(p.numel() for p in model.parameters())
+
+
+def test_parameter_counts() -> None:
+    teacher = DenseTNT()
+    assert _count(teacher) == 687_166
+    assert _count(teacher) + sum(NEVER_USED.values()) == 1_052_225
+    assert _count(teacher.decoder.goals_2D_mlps) == 34_176
+    assert _count(teacher.encoder) == 281_984 and _count(teacher.decoder) == 405_182
+    names = {n for n, _ in teacher.named_parameters()}
+    assert not {n for n in names for key in NEVER_USED if n.startswith(key)}
+
+
+@pytest.fixture(scope="module")
+def teacher() -> DenseTNT:
+    torch.manual_seed(0)
+    return DenseTNT(optimiser_steps=30).eval()
+
+
+def test_teacher_outputs(teacher: DenseTNT, batch: Batch) -> None:
+    with torch.no_grad(), TapRecorder(teacher) as taps:
+        out = teacher(batch)
+    num = batch["agent"].num_nodes
+    focal = batch["agent"].focal_index
+    assert out["loc"].shape == out["scale"].shape == (num, 6, 30, 2)
+    assert out["pi"].shape == (num, 6) and (out["scale"] == 1).all()
+    assert out["target_mask"].nonzero().view(-1).tolist() == focal.tolist()
+    assert set(out["goal_agent"].tolist()) == set(focal.tolist())
+    assert out["goal_batch"].tolist() == batch["agent"].batch[out["goal_agent"]].tolist()
+    for agent in focal.tolist():
+        lp = out["goal_log_prob"][out["goal_agent"] == agent]
+        assert torch.logsumexp(lp, 0).item() == pytest.approx(0.0, abs=1e-5)
+        assert lp.numel() > 150
+    others = ~out["target_mask"]
+    assert out["loc"][others].abs().sum() == 0
+    assert (out["pi"][focal] <= 0).all()  # log of a mass
+    for name in ("agent", "map", "fusion"):
+        assert taps[name].value.shape == (num, 128)
+    assert taps["decoder_hidden"].value.shape == (num, 6, 128)
+
+
+def test_the_goal_frame_maps_the_trajectory_ends_onto_the_goals(
+    teacher: DenseTNT, batch: Batch
+) -> None:
+    model = copy.deepcopy(teacher).train()  # the K most probable goals: dense goals
+    with torch.no_grad():
+        out = model(batch)
+    for agent in batch["agent"].focal_index.tolist():
+        origin, angle = out["goal_frame"][agent, :2], out["goal_frame"][agent, 2]
+        ends = out["loc"][agent, :, -1]  # [K, 2], agent frame
+        in_goal_frame = rotate_into(
+            ends - origin, torch.cos(angle).expand(6), torch.sin(angle).expand(6)
+        )
+        goals = out["goal"][out["goal_agent"] == agent]
+        lp = out["goal_log_prob"][out["goal_agent"] == agent]
+        top = goals[torch.topk(lp, 6).indices]
+        assert torch.allclose(in_goal_frame, top, atol=1e-4)
+        # a student exactly on those ends, with a tiny scale, owns their cells
+        mu = ends.expand(6, 6, 2)
+        rot = rotate_into(
+            (mu - origin).reshape(-1, 2), *(f(angle).expand(36) for f in (torch.cos, torch.sin))
+        )
+        p = cell_probability(top, rot.view(6, 6, 2), torch.full((6, 6, 2), 1e-2))
+        assert (p > 0.99).all()
+
+
+def _rigid(graph: SceneGraph, angle: float, shift: tuple[float, float]) -> SceneGraph:
+    """A copy of the graph in a scene frame rotated by ``angle`` and shifted by ``shift``."""
+    out = copy.deepcopy(graph)
+    c, s = math.cos(angle), math.sin(angle)
+    rot = torch.tensor([[c, s], [-s, c]])  # row vectors: v @ rot rotates by +angle
+    agent, lane = out["agent"], out["lane"]
+    observed = ~agent.padding_mask[:, : agent.x.shape[1], None]
+    agent.pos = torch.where(observed, agent.pos @ rot + torch.tensor(shift), 0.0)
+    agent.x, agent.y = agent.x @ rot, agent.y @ rot
+    agent.heading = agent.heading + angle
+    lane.position = lane.position @ rot + torch.tensor(shift)
+    lane.vector = lane.vector @ rot
+    return out
+
+
+def test_outputs_do_not_depend_on_the_scene_frame(teacher: DenseTNT, graphs) -> None:
+    model = copy.deepcopy(teacher).train()
+    moved = _rigid(graphs[0], 0.7, (12.0, -30.0))
+    with torch.no_grad():
+        a, b = model(graphs[0]), model(moved)
+    assert torch.allclose(a["goal_log_prob"], b["goal_log_prob"], atol=1e-3)
+    assert torch.allclose(a["goal"], b["goal"], atol=1e-3)
+    focal = int(graphs[0]["agent"].focal_index)
+    assert torch.allclose(a["loc"][focal], b["loc"][focal], atol=1e-3)
+
+
+@pytest.mark.parametrize("official_padding", [False, True])
+def test_a_scene_alone_and_in_a_batch_agree(graphs, official_padding: bool) -> None:
+    torch.manual_seed(0)
+    model = DenseTNT(official_padding=official_padding).train()
+    with torch.no_grad():
+        alone = model(graphs[1])
+        together = model(Batch.from_data_list(graphs))
+    in_scene = together["goal_batch"] == 1
+    assert torch.allclose(together["goal_log_prob"][in_scene], alone["goal_log_prob"], atol=1e-5)
+    focal = int(together["agent" if False else "target_mask"].nonzero()[1])
+    assert torch.allclose(
+        together["loc"][focal], alone["loc"][int(graphs[1]["agent"].focal_index)], atol=1e-4
+    )
+
+
+def test_official_padding_changes_the_features(graphs) -> None:
+    torch.manual_seed(0)
+    clean = DenseTNT().eval()
+    official = DenseTNT(official_padding=True).eval()
+    official.load_state_dict(clean.state_dict())
+    with torch.no_grad(), TapRecorder(clean) as a:
+        clean(graphs[0])
+    with torch.no_grad(), TapRecorder(official) as b:
+        official(graphs[0])
+    assert not torch.allclose(a["fusion"].value, b["fusion"].value, atol=1e-3)
+
+
+def test_training_loss_and_gradients(batch: Batch) -> None:
+    torch.manual_seed(0)
+    model = DenseTNT().train()
+    losses = model.training_loss(batch)
+    assert set(losses) == {"loss", "lane", "goal", "completion"}
+    assert all(torch.isfinite(v) for v in losses.values())
+    assert losses["loss"].item() == pytest.approx(
+        (losses["lane"] + losses["goal"] + losses["completion"]).item()
+    )
+    losses["loss"].backward()
+    missing = {n.split(".")[1] for n, p in model.named_parameters() if p.grad is None}
+    assert missing == {"goals_2D_mlps"}  # detached, as the official code
+
+
+def test_a_scene_without_lanes_has_no_goals(graphs) -> None:
+    torch.manual_seed(0)
+    model = DenseTNT(map_range=1e-3, optimiser_steps=5).eval()  # no lane in range
+    with torch.no_grad():
+        out = model(graphs[0])
+    assert out["goal"].shape == (0, 2) and out["target_mask"].sum() == 1
+    assert out["loc"].abs().sum() == 0
+    student_out = {"loc": torch.zeros_like(out["loc"]), "scale": torch.ones_like(out["loc"])}
+    with pytest.warns(GoalKDWarning, match="1 target agent"):
+        kd = GoalHeatmapDistillation()(student_out, out)
+    assert kd["loss"].item() == 0.0
