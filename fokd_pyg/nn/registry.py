@@ -54,6 +54,7 @@ BACKBONES: dict[str, BackboneSpec] = {
     "vectornet": BackboneSpec("fokd_pyg.nn.vectornet", "VectorNet", {"embed_dim": 64}),
     "track-mlp": BackboneSpec("fokd_pyg.nn.track_mlp", "TrackMLP"),
     "lanegcn": BackboneSpec("fokd_pyg.nn.lanegcn", "LaneGCN"),
+    "densetnt": BackboneSpec("fokd_pyg.nn.densetnt", "DenseTNTBackbone"),
 }
 
 
