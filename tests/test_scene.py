@@ -185,3 +185,21 @@ def test_scene_error_survives_pickling() -> None:
         "a.npz",
         str(err),
     )
+
+
+def test_coordinates_beyond_the_extent_bound_are_rejected_naming_the_field() -> None:
+    from fokd_pyg.scene import MAX_EXTENT_M
+
+    scene = make_scene()
+    origin = scene.positions[0, scene.num_obs - 1]
+    scene.positions[2, 40] = origin + [0, MAX_EXTENT_M + 1]
+    assert "agent 2 at step 40" in str(_expect(scene, "positions"))
+    scene.valid[2, 40] = False  # an unobserved step is not checked
+    scene.validate()
+    scene.lane_vector[3] = [MAX_EXTENT_M * 2, 1]
+    assert "segment 3 ends" in str(_expect(scene, "lane_vector"))
+    # the origin is the AV when the scene has one
+    scene = make_scene()
+    scene.av = 1
+    scene.positions[1] += 2 * MAX_EXTENT_M
+    assert "(agent 1 at step 19)" in str(_expect(scene, "positions"))

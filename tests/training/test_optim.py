@@ -52,3 +52,19 @@ def test_cosine_schedule_per_epoch() -> None:
         scheduler.step()
     expected = [0.5 * (1 + math.cos(math.pi * e / 4)) for e in range(4)]
     assert all(math.isclose(a, b, rel_tol=1e-9) for a, b in zip(lrs, expected))
+
+
+def test_retarget_schedule_follows_the_longer_cosine_from_the_current_epoch() -> None:
+    from fokd_pyg.training.optim import retarget_schedule
+
+    optimizer, scheduler = build_optimizer(_Net(), lr=1.0, epochs=2)
+    optimizer.step()
+    scheduler.step()  # one epoch of a 2-epoch run done
+    retarget_schedule(scheduler, 5)
+    lrs = []
+    for _ in range(4):
+        lrs.append(optimizer.param_groups[0]["lr"])
+        optimizer.step()
+        scheduler.step()
+    expected = [0.5 * (1 + math.cos(math.pi * e / 5)) for e in range(1, 5)]
+    assert all(math.isclose(a, b, rel_tol=1e-9) for a, b in zip(lrs, expected))
