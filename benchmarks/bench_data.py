@@ -6,7 +6,7 @@ Single process, one thread. Two measurements, each with a baseline from the same
   networks are built (their one-off build time is reported apart). Target >= 200/s.
 * **Graph building**: ``build_graph`` on synthetic scenes of about 20 agents and 1,000
   lane segments, median milliseconds per scene. Target <= 2 ms (the official HiVT
-  preprocessing takes about 35 ms per Argoverse scene here, ANCHORS.md). Baseline: a
+  preprocessing takes about 35 ms per Argoverse scene on this kind of machine). Baseline: a
   naive reference that builds the same lane->agent and proxy->agent radius edges with a
   Python loop over agents and segments; the run checks both give the same edges and
   prints the speed ratio.

@@ -8,7 +8,7 @@ and caches). Inputs are Argoverse 1 mini train graphs (../shared/data), or the
 synthetic town with --data synthetic. In the same run it measures the machine reference,
 fp32 matmul GFLOP/s (1024 x 1024), and reports throughput per 100 GFLOP/s of matmul, so
 that numbers compare across machines and across a busy or quiet machine. The official
-HiVT figures (ANCHORS.md, quiet machine at about 320 GFLOP/s) are normalised the same
+HiVT figures (measured on a quiet machine at about 320 GFLOP/s) are normalised the same
 way and the ratios printed.
 
     python benchmarks/bench_models.py                    # all backbones, AV1 mini
@@ -18,7 +18,7 @@ way and the ratios printed.
 With ``--official PATH`` (a checkout of github.com/ZikangZhou/HiVT) the official HiVT is
 timed in the same run on the same graphs (:mod:`official_hivt`), its weights are loaded
 into the library's HiVT to check that both give the same outputs, and the ratios against
-it are reported next to the ANCHORS.md ones. The two are timed interleaved, one call of
+it are reported next to the fixed ones. The two are timed interleaved, one call of
 each in turn, so that the shared machine's changing load hits both alike.
 
 Writes benchmarks/results/models.json.
@@ -49,7 +49,7 @@ from fokd_pyg.training.objective import PredictionObjective
 from fokd_pyg.training.optim import build_optimizer
 
 RESULTS = Path(__file__).parent / "results" / "models.json"
-#: Official HiVT on this kind of machine (ANCHORS.md), measured at a ~320 GFLOP/s reference.
+#: Official HiVT on this kind of machine, measured at a ~320 GFLOP/s matmul reference.
 OFFICIAL = {
     "hivt-64": {"train_scenes_per_s": 14.5, "eval_b1_ms": 17.2, "eval_b32_s": 0.60},
     "hivt-128": {"train_scenes_per_s": 6.8, "eval_b1_ms": 33.0, "eval_b32_s": 1.25},

@@ -191,7 +191,7 @@ def test_reduces_across_two_gloo_processes(tmp_path: Path) -> None:
 
 
 def test_constant_velocity_on_argoverse1_mini_val_matches_anchor(shared_data: Path) -> None:
-    """ANCHORS.md: constant velocity from the last two observed steps on the focal agents
+    """The reference figures: constant velocity from the last two observed steps on the focal agents
     of Argoverse 1 mini val gives minADE_1 4.00, minFDE_1 8.27, MR_1 0.821."""
     with np.load(shared_data / "argoverse1_mini" / "val.npz", allow_pickle=False) as z:
         focal = z["agent_xy"][z["agent_ptr"][:-1]]  # agent 0 of every scene: [S, 50, 2]

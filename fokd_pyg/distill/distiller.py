@@ -97,8 +97,10 @@ class Distiller(nn.Module):
         hidden_dim: Width of the student's ``decoder_hidden`` tap (output KD).
         future_steps: ``T`` (output KD).
         num_modes: ``K`` when ``decoder_hidden`` is per agent ``[N, D]``; None when per mode.
-        projected_taps: Taps whose student feature goes through an MLP projector (names
-            that are not distilled are ignored; each must be a tap of the student).
+        projected_taps: Taps whose student feature goes through an MLP projector; None:
+            the ``map`` tap when it is distilled (the method projects the student's map
+            feature). Names given explicitly must be taps of the student (a typo is an
+            error); those not distilled are ignored.
         feature_kd: Use the feature KD term.
         output_kd: Use the output KD term.
         variational: Gaussian-NLL feature KD with variance heads (False: plain L2).
@@ -132,7 +134,7 @@ class Distiller(nn.Module):
         hidden_dim: int | None = None,
         future_steps: int | None = None,
         num_modes: int | None = None,
-        projected_taps: Sequence[str] = ("map",),
+        projected_taps: Sequence[str] | None = None,
         feature_kd: bool = True,
         output_kd: bool = True,
         variational: bool = True,
@@ -174,9 +176,10 @@ class Distiller(nn.Module):
         _require_taps(
             student, "student", self.feature_taps + ((self.hidden_tap,) if output_kd else ())
         )
-        # A projected tap that is not distilled is ignored (the default names "map"), but
-        # one the student does not even have is a typo.
-        _require_taps(student, "student", [n for n in projected_taps if n not in feature_dims])
+        if projected_taps is None:
+            projected_taps = ("map",)
+        else:  # a projected tap that is not distilled is ignored, one the student lacks a typo
+            _require_taps(student, "student", [n for n in projected_taps if n not in feature_dims])
 
         self.feature_kd = nn.ModuleDict(
             {

@@ -99,8 +99,8 @@ def test_scene_fields(val: Argoverse1Mini, val_path: Path) -> None:
     assert scene.turn_direction.dtype == np.int64 and scene.lane_id.dtype == np.int64
 
 
-def test_successor_edges_join_segment_end_to_next_start(val: Argoverse1Mini) -> None:
-    scene = val[5]
+def test_successor_edges_join_segment_end_to_next_start() -> None:
+    scene = Argoverse1Mini("val", lane_topology=False)[5]  # within-lane edges only
     src, dst = scene.lane_edges["successor"]
     assert src.size > 0
     assert (scene.lane_id[src] == scene.lane_id[dst]).all()
@@ -109,7 +109,8 @@ def test_successor_edges_join_segment_end_to_next_start(val: Argoverse1Mini) -> 
     # every lane of n segments gives n - 1 successor edges
     assert src.size == scene.num_lanes - np.unique(scene.lane_id).size
     assert set(scene.lane_edges) == {"successor", "predecessor"}
-    assert Argoverse1Mini("val", within_lane_edges=False)[5].lane_edges == {}
+    bare = Argoverse1Mini("val", within_lane_edges=False, lane_topology=False)
+    assert bare[5].lane_edges == {}
 
 
 def test_origin_restores_city_frame(val: Argoverse1Mini, val_path: Path) -> None:

@@ -132,4 +132,5 @@ def test_av1_mini_constant_velocity_matches_the_reference() -> None:
     assert stats["cv_minADE_1"] == pytest.approx(4.00, abs=0.01)
     assert stats["cv_minFDE_1"] == pytest.approx(8.27, abs=0.01)
     assert stats["cv_MR_1"] == pytest.approx(0.821, abs=0.002)
-    assert stats["oracle_minFDE_1"] is None  # within-lane successors only: no lane graph
+    # the lane graph rebuilt from geometry lets the map oracle follow lanes across joins
+    assert stats["oracle_minFDE_1"] == pytest.approx(6.385, abs=0.01)

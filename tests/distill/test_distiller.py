@@ -228,6 +228,11 @@ def test_projected_taps_outside_the_distilled_ones() -> None:
     assert list(only_agent.feature_kd) == ["agent"]  # the default projected "map" is ignored
     with pytest.raises(KeyError, match="tap 'mpa' is missing on the student"):
         Distiller.from_example(teacher, student, _batch(), projected_taps=("mpa",))
+    # a student without a map tap distils its other taps under the default projection
+    no_map = Toy("proxy", taps=("agent", "fusion", "global", "decoder_hidden"))
+    d = Distiller.from_example(teacher, no_map, _batch(), feature_taps=["agent", "global"])
+    assert list(d.feature_kd) == ["agent", "global"]
+    assert all(m.projector is None for m in d.feature_kd.values())
 
 
 def test_shape_errors_name_both_shapes() -> None:
