@@ -16,7 +16,7 @@ from fokd_pyg.nn.densetnt.encoder import DenseTNTEncoder, EncoderOutput
 from fokd_pyg.nn.densetnt.goal_set import cell_samples, hit_mass, optimise_goal_sets
 from fokd_pyg.nn.densetnt.goals import dense_grid, nucleus, sparse_goals
 from fokd_pyg.nn.densetnt.vectors import focal_frame, focal_index
-from fokd_pyg.nn.frames import rotate_into
+from fokd_pyg.nn.frames import rotate_into, to_agent_frame
 from fokd_pyg.nn.taps import Tap
 from fokd_pyg.nn.vectornet.polylines import scene_ids
 
@@ -278,8 +278,7 @@ class DenseTNT(nn.Module):
         self.tap_decoder_hidden(hidden, target)
         angle = frame[1][enc.agent_batch]  # focal frame's +x in the scene frame
         turn = agent.heading - angle  # the agent frame's +x in the focal frame
-        loc = rotate_into(loc.reshape(-1, 2), *_cos_sin(turn, loc.shape[1] * loc.shape[2]))
-        loc = loc.view(num, self.num_modes, self.future_steps, 2)
+        loc = to_agent_frame(loc.reshape(num, -1, 2), turn).view(loc.shape)
         goal_frame = ref.new_zeros(num, 3)
         goal_frame[:, 2] = -turn
         count = [s.goals.shape[0] for s in decoded]
@@ -353,14 +352,6 @@ class DenseTNT(nn.Module):
         focal = torch.zeros(valid.shape[0], dtype=torch.bool, device=valid.device)
         focal[focal_index(data)] = True
         return y, valid & focal.unsqueeze(-1)
-
-
-def _cos_sin(angle: Tensor, repeat: int) -> tuple[Tensor, Tensor]:
-    """``cos``, ``sin`` of ``angle [N]``, each repeated ``repeat`` times per row."""
-    return (
-        torch.cos(angle).repeat_interleave(repeat),
-        torch.sin(angle).repeat_interleave(repeat),
-    )
 
 
 def _top_goals(scene: _Scene, k: int) -> Tensor:
