@@ -239,7 +239,7 @@ class VectorMap:
         return cls(
             city=str(arrays["city"]),
             path=path,
-            **{name: np.asarray(arrays[name]) for name in cls._ARRAYS},
+            **{name: np.asarray(arrays[name]) for name in cls._ARRAYS},  # type: ignore[arg-type]
         )
 
 
@@ -394,7 +394,7 @@ def parse_vector_map(
                 "lanes with a non-numeric node coordinate, skipped", f"{lid} (node {bad[0]})"
             )
             continue
-        line = np.stack(pts)
+        line = np.stack([p for p in pts if p is not None])
         keep = np.r_[True, (np.diff(line, axis=0) != 0).any(axis=1)]
         line = line[keep]
         if line.shape[0] < 2:
@@ -412,9 +412,9 @@ def parse_vector_map(
         lines.append(line)
         flags.append(
             (
-                int(_TURNS[values["turn_direction"]]),
-                _BOOLS[values["is_intersection"]],
-                _BOOLS[values["has_traffic_control"]],
+                int(_TURNS[str(values["turn_direction"])]),
+                _BOOLS[str(values["is_intersection"])],
+                _BOOLS[str(values["has_traffic_control"])],
             )
         )
 
@@ -526,7 +526,7 @@ def load_vector_map(
         vm = parse_vector_map(xml, city, table if table.is_file() else None)
         if npz is not None:
             with atomic_write(npz) as f:
-                np.savez(f, **vm.arrays())
+                np.savez(f, **vm.arrays())  # type: ignore[arg-type]
     with _LOCK:
         _MAPS[key] = vm
     return vm

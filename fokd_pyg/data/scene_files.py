@@ -42,7 +42,7 @@ def save_scene(path: str | os.PathLike[str], scene: Scene) -> Path:
     arrays["meta_dt"] = np.array(scene.dt, np.float64)
     arrays["meta_str"] = np.array([str(scene.scene_id), scene.city])
     with atomic_write(path) as f:
-        np.savez_compressed(f, **arrays)
+        np.savez_compressed(f, **arrays)  # type: ignore[arg-type]
     return path
 
 

@@ -63,6 +63,7 @@ def _pack_tensors(
 ) -> dict[str, Any]:
     i = next(j for j, v in enumerate(values) if v is not None)
     first = values[i]
+    assert first is not None
     dim = graphs[i].__cat_dim__(attr, first, graphs[i][store_key] if store_key else None)
     dim = dim + first.dim() if isinstance(dim, int) and dim < 0 else dim
     present = [v is not None for v in values]
@@ -109,7 +110,7 @@ def decode_shard(shard: dict[str, Any], source: str = "<shard>") -> DecodedShard
             ptr = entry["ptr"] = entry["ptr"].tolist()
             if len(ptr) != count + 1 or ptr[-1] != entry["data"].shape[entry["dim"]]:
                 raise ValueError(f"{source}: offsets of {entry['attr']!r} do not match its data")
-        elif len(entry.get("items", entry.get("tensors", []))) != count:
+        elif len(entry.get("items", entry.get("tensors")) or []) != count:
             raise ValueError(f"{source}: {entry['attr']!r} has the wrong number of graphs")
         fields.append(entry)
     return DecodedShard(fields, count)

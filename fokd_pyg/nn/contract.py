@@ -148,7 +148,8 @@ def check_backbone(model: nn.Module, name: str | None = None) -> nn.Module:
         from fokd_pyg.nn.taps import find_taps
 
         available = find_taps(model)
-        wanted = [*model.distill_taps, model.decoder_hidden_tap]  # type: ignore[attr-defined]
+        declared: Any = model
+        wanted = [*declared.distill_taps, declared.decoder_hidden_tap]
         missing = [tap for tap in wanted if tap not in available]
         if missing:
             problems.append(f"taps {missing} it declares (it has {sorted(available)})")

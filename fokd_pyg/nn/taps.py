@@ -92,7 +92,7 @@ class TapRecorder:
         self._handles: list[RemovableHandle] = []
 
     def _hook(self, module: nn.Module, args: tuple[Any, ...], kwargs: dict[str, Any], out: Tensor):
-        name = module.name  # type: ignore[attr-defined]
+        name: str = module.name  # type: ignore[assignment]
         if name in self.records:
             raise RuntimeError(f"tap {name!r} fired twice in one recording")
         mask = kwargs.get("mask", args[1] if len(args) > 1 else None)

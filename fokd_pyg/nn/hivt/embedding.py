@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from typing import cast
+
 import torch
 from torch import Tensor, nn
 
@@ -66,10 +68,12 @@ class MultipleInputEmbedding(nn.Module):
                 f"expected {len(self.module_list)} continuous inputs, got {len(continuous)}"
             )
         # sum_i W_i h_i + b_i (+ categorical) accumulated in the GEMMs' C operand (addmm).
-        out: Tensor = sum(mlp[3].bias for mlp in self.module_list)  # type: ignore[assignment]
+        mlps = [cast(nn.Sequential, m) for m in self.module_list]
+        heads = [cast(nn.Linear, m[3]) for m in mlps]
+        out: Tensor = sum(h.bias for h in heads)  # type: ignore[assignment]
         for emb in categorical or []:
             out = emb + out
-        for mlp, x in zip(self.module_list, continuous, strict=True):
+        for mlp, head, x in zip(mlps, heads, continuous, strict=True):
             hidden = mlp[2](mlp[1](mlp[0](x)))
-            out = torch.addmm(out, hidden, mlp[3].weight.t())
+            out = torch.addmm(out, hidden, head.weight.t())
         return self.aggr_embed(out)

@@ -56,7 +56,7 @@ KeyValueFn: TypeAlias = Callable[[slice | Tensor], tuple[Tensor, Tensor]]
 
 def target_parts(
     target: Tensor, num_targets: int, max_edges: int
-) -> tuple[list[slice] | list[Tensor], list[int]]:
+) -> tuple[list[slice | Tensor], list[int]]:
     """Split the edges into parts that each hold all the edges of a range of targets.
 
     Args:

@@ -193,7 +193,7 @@ class HiVT(nn.Module):
             # No duck shaping: sizes that happen to be equal in the first scene (say 20
             # global edges and T_obs = 20) would share a symbol, and one specialised
             # would recompile the graph for every scene that breaks the coincidence.
-            with fx_config.patch(use_duck_shape=False):
+            with fx_config.patch(use_duck_shape=False):  # type: ignore[attr-defined]
                 return compiled(inputs)
 
         self._compiled_network = network

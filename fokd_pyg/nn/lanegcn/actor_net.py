@@ -16,7 +16,7 @@ the feature at the last step: ``[N, 3, T_obs] -> [N, D]``.
 
 from __future__ import annotations
 
-from typing import NamedTuple
+from typing import NamedTuple, cast
 
 import torch
 import torch.nn.functional as F
@@ -85,7 +85,7 @@ class ActorNet(nn.Module):
         """``x [N, in_dim, T]`` -> the last step's pyramid feature ``[N, dim]``."""
         levels = []
         for stage in self.stages:
-            for block in stage:
+            for block in cast(nn.Sequential, stage):
                 x = block(x)
             levels.append(x)
         out = self.lateral[-1](levels[-1])
