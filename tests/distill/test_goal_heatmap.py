@@ -194,7 +194,7 @@ class _GoalTeacher(nn.Module):
     output_distribution = "goal_heatmap"
     distill_taps = ("agent",)
     decoder_hidden_tap = "decoder_hidden"
-    paper_schedules = ("1", "50,0.1@10")
+    paper_schedules = ("1,0.1@10", "50,0.1@10")
 
     def __init__(self) -> None:
         super().__init__()
@@ -257,6 +257,7 @@ def test_the_distiller_routes_a_goal_teacher_to_the_goal_kd() -> None:
     losses = distiller(batch, epoch=0)
     assert losses["lambda_od"].item() == 50.0 and losses["lambda_fd"].item() == 1.0
     assert distiller(batch, epoch=10)["lambda_od"].item() == pytest.approx(0.1)
+    assert distiller(batch, epoch=10)["lambda_fd"].item() == pytest.approx(0.1)
     student_out = distiller.student(batch)
     expect, _ = goal_heatmap_kd(
         student_out["loc"],

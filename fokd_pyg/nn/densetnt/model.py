@@ -24,8 +24,9 @@ __all__ = ["OBJECTIVES", "PAPER_SCHEDULES", "RECIPES", "DenseTNT"]
 
 #: Goal-set objectives: the miss-rate ratio ``r`` of the expected error.
 OBJECTIVES = {"miss_rate": 1.0, "min_fde": 0.0}
-#: FOKD's weights for a goal-based teacher: lambda_fd 1, lambda_od 50 then 0.1 from epoch 10.
-PAPER_SCHEDULES = ("1", "50,0.1@10")
+#: FOKD's weights for the VectorNet row (a goal-based teacher): lambda_fd 1 and lambda_od 50, both
+#: 0.1 from epoch 10.
+PAPER_SCHEDULES = ("1,0.1@10", "50,0.1@10")
 RECIPES = {
     "default": Recipe(
         lr=1e-3,

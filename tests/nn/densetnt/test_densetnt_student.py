@@ -31,7 +31,7 @@ def test_the_registry_builds_teacher_and_student() -> None:
     for model in (teacher, student):
         assert isinstance(model, Backbone) and check_backbone(model) is model
         assert (model.historical_steps, model.future_steps, model.num_modes) == (20, 30, 6)
-        assert model.paper_schedules == ("1", "50,0.1@10")
+        assert model.paper_schedules == ("1,0.1@10", "50,0.1@10")
         assert {"default", "paper"} <= set(model.recipes)
     assert DenseTNTBackbone.paper_schedules == teacher.paper_schedules
     with pytest.raises(ValueError, match="map_source"):
