@@ -165,8 +165,7 @@ def _eval(args: argparse.Namespace) -> int:
     rows = {}
     for ckpt in args.ckpt:
         model, config = load_trained(ckpt, device)
-        if "cache_dir" in settings:
-            config.cache_dir = settings["cache_dir"]
+        config.cache_dir = settings.get("cache_dir", TrainConfig.cache_dir)
         dataset = load_dataset(args.data, config, settings.get("limit"), progress, label="--data")
         loader = DataLoader(dataset, batch_size=batch_size)
         metrics = evaluate(model, loader, k=args.k, device=device, progress=progress)
@@ -184,10 +183,11 @@ def _export(args: argparse.Namespace) -> int:
 
 
 def _run_flags(parser: argparse.ArgumentParser) -> None:
+    from fokd_pyg.training.recipes import RECIPES
+
     parser.add_argument("--resume", action="store_true", help="continue OUT/last.pt (same run)")
     parser.add_argument("--overwrite", action="store_true", help=_OVERWRITE_HELP)
-    parser.add_argument("--recipe", default="default", choices=("default", "paper"),
-                        help=_RECIPE_HELP)  # fmt: skip
+    parser.add_argument("--recipe", default="default", choices=RECIPES, help=_RECIPE_HELP)
 
 
 def _add_train(sub: argparse._SubParsersAction, common: argparse.ArgumentParser) -> None:

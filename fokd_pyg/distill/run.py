@@ -1,8 +1,11 @@
 """``fokd distill``: train a mapless student with a trained map-based teacher.
 
-:func:`distill` loads the teacher checkpoint, builds the student (same backbone and
-arguments, mapless input), a :class:`~fokd_pyg.distill.Distiller` sized by one dry
-forward, and trains it with :func:`fokd_pyg.training.loop.train`. With ``cache_teacher`` the
+:func:`distill` reads the teacher checkpoint's config (weights-only, ``.pt`` or
+``.safetensors``), checks that the student has the teacher's backbone and number of
+modes, and trains it with :func:`fokd_pyg.training.loop.train`, which checks the run
+folder (never the teacher's) before the teacher is loaded, the student built (same
+backbone and arguments, mapless input) and a :class:`~fokd_pyg.distill.Distiller` sized
+by one dry forward. With ``cache_teacher`` the
 teacher's taps and outputs are computed once (:mod:`fokd_pyg.distill.teacher_cache`),
 so that an epoch costs about a mapless epoch. The checkpoint's ``model`` is the bare
 student: ``fokd eval`` reads it like any mapless model.
@@ -190,8 +193,8 @@ def distilled_run_config(
     config: TrainConfig, options: DistillOptions, teacher_config: TrainConfig | None = None
 ) -> TrainConfig:
     """The config a distilled run trains under and saves: ``config`` with the teacher's
-    backbone (:func:`student_config`) and ``options`` plus the teacher checkpoint's
-    SHA-1 (``teacher_sha1``) in ``distill``."""
+    backbone arguments (:func:`student_config`) and ``options`` plus the teacher
+    checkpoint's SHA-1 (``teacher_sha1``) in ``distill``."""
     if teacher_config is None:
         teacher_config = trained_config(options.teacher)
     wanted = "mapless" if options.mapless_teacher else "map"

@@ -56,7 +56,7 @@ from fokd_pyg.training.errors import NonFiniteLoss
 from fokd_pyg.training.objective import PredictionObjective, predictor_of
 from fokd_pyg.training.optim import build_optimizer, retarget_schedule
 from fokd_pyg.training.run_log import write_logs
-from fokd_pyg.training.setup import build_model, load_dataset, seed_everything
+from fokd_pyg.training.setup import build_model, load_dataset, open_scenes, seed_everything
 from fokd_pyg.training.warm_start import warm_start
 
 __all__ = ["BEST_METRIC", "train"]
@@ -108,7 +108,7 @@ def _check_finite(
     loss: Tensor, batch: Any, epoch: int, step: int, ranks: Ranks, out: Path, done: int
 ) -> None:
     """Raise :class:`NonFiniteLoss` on every rank when any rank's loss is not finite."""
-    bad = torch.tensor([0.0 if torch.isfinite(loss.detach()) else 1.0], device=loss.device)
+    bad = (~torch.isfinite(loss.detach())).float().reshape(1)
     if ranks.world > 1:
         dist.all_reduce(bad, op=dist.ReduceOp.MAX)
     if not bad.item():
@@ -144,13 +144,14 @@ def _train(
     init = None
     if objective_factory is None and config.init_from and ckpt is None:
         init = load_trained(config.init_from)[0]
+    # both sources are opened (and an empty one refused) before any graph is built
+    train_source = open_scenes(config.data, "data")
+    val_source = open_scenes(config.val_data, "val_data") if config.val_data else None
     seed_everything(config.seed)
-    train_set = load_dataset(config.data, config, config.limit, progress)
-    val_set = (
-        load_dataset(config.val_data, config, config.val_limit, progress, label="val_data")
-        if config.val_data
-        else None
-    )
+    train_set = load_dataset(train_source, config, config.limit, progress)
+    val_set = None
+    if val_source is not None:
+        val_set = load_dataset(val_source, config, config.val_limit, progress)
     if objective_factory is None:
         model = build_model(config)
         if init is not None:

@@ -12,11 +12,12 @@ from torch.utils.data import Subset
 
 from fokd_pyg.data.dataset import SceneGraphDataset
 from fokd_pyg.data.registry import open_source
+from fokd_pyg.data.source import SceneSource
 from fokd_pyg.nn.registry import build_backbone
 from fokd_pyg.training.config import TrainConfig
 from fokd_pyg.training.errors import UserError
 
-__all__ = ["build_model", "load_dataset", "seed_everything"]
+__all__ = ["build_model", "load_dataset", "open_scenes", "seed_everything"]
 
 
 def seed_everything(seed: int) -> None:
@@ -36,22 +37,28 @@ def build_model(config: TrainConfig, input: str | None = None) -> nn.Module:
     )
 
 
+def open_scenes(spec: str, label: str = "data") -> SceneSource:
+    """The scene source of ``spec``, refused when it has no scenes.
+
+    Raises:
+        UserError: naming ``label`` (the option that gave ``spec``) and the spec.
+    """
+    source = open_source(spec)
+    if len(source) == 0:
+        raise UserError(f"{label} {spec!r} has no scenes")
+    return source
+
+
 def load_dataset(
-    spec: str,
+    spec: str | SceneSource,
     config: TrainConfig,
     limit: int | None = None,
     progress: bool = True,
     label: str = "data",
 ) -> Any:
-    """The cached graph dataset of source ``spec`` (first ``limit`` scenes when given).
-
-    Raises:
-        UserError: naming ``label`` (the option that gave ``spec``) when the source has
-            no scenes, before any graph is built.
-    """
-    source = open_source(spec)
-    if len(source) == 0:
-        raise UserError(f"{label} {spec!r} has no scenes")
+    """The cached graph dataset of source ``spec`` (a spec, opened by :func:`open_scenes`,
+    or a source), the first ``limit`` scenes when given."""
+    source = open_scenes(spec, label) if isinstance(spec, str) else spec
     graph_kwargs = {"radius": config.radius, "proxy_stride": config.proxy_stride}
     dataset = SceneGraphDataset(
         source,

@@ -138,3 +138,11 @@ def test_eval_of_a_map_model_on_a_source_without_lanes_is_refused(
 ) -> None:
     err = fokd("eval", "--ckpt", teacher, "--data", f"av1-csv:{tmp_path}", "--quiet").error()
     assert "no lane nodes" in err
+
+
+def test_an_empty_validation_source_is_refused_before_any_graph_is_built(
+    tmp_path: Path, data: str, fokd
+) -> None:
+    err = fokd(*_train(tmp_path, data, "--val-data", "synthetic:scenes=0")).error()
+    assert "val_data 'synthetic:scenes=0' has no scenes" in err
+    assert not (tmp_path / "untouched").exists()

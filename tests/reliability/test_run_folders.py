@@ -15,6 +15,7 @@ from pathlib import Path
 import pytest
 import torch
 
+from fokd_pyg.nn.registry import backbone_class
 from fokd_pyg.training import TrainConfig, train
 
 
@@ -117,7 +118,7 @@ def test_the_waiting_mode_trains_once_the_holder_is_done(tmp_path: Path, data: s
 @pytest.mark.parametrize(
     ("flags", "field"),
     [
-        (["--lr", "0.01"], "lr (saved 0.0005, now 0.01)"),
+        (["--lr", "0.0123"], "now 0.0123)"),
         (["--batch-size", "2"], "batch_size (saved 4, now 2)"),
         (["--seed", "3"], "seed (saved 0, now 3)"),
         (["--model-kwargs", '{"embed_dim": 16}'], "model_kwargs"),
@@ -132,6 +133,8 @@ def test_a_resume_of_another_run_is_refused_naming_the_fields(
     before = _sha(run / "last.pt")
     err = fokd(*argv, *flags, "--epochs", "2", "--resume").error()
     assert "is another run" in err and field in err
+    if flags[0] == "--lr":  # the saved value is the backbone's recipe's
+        assert f"lr (saved {backbone_class('track-mlp').recipes['default'].lr}," in err
     assert _sha(run / "last.pt") == before
 
 

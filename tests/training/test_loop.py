@@ -127,7 +127,7 @@ def test_two_process_ddp_equals_one_process(tmp_path: Path, scene_folder: SceneF
     common = [
         "--backbone", "track-mlp", "--data", data, "--epochs", "2", "--quiet",
         "--cache-dir", str(tmp_path / "cache"), "--preprocess-workers", "0",
-        "--val-data", data, "--threads", "1",
+        "--val-data", data, "--threads", "1", "--lr", "5e-4",
     ]  # fmt: skip
     # dropout off: the two runs draw different dropout masks otherwise
     common += ["--model-kwargs", json.dumps({"dropout": 0.0, "embed_dim": 16})]
