@@ -5,6 +5,8 @@
 3. :func:`distill_student`: a mapless student of the same backbone, trained with FOKD
    from the teacher's checkpoint;
 4. :func:`print_table`: the three models on held-out scenes (focal agents, K = 6).
+
+Each run starts afresh in its folder (``overwrite=True``: an example is rerun as a whole).
 """
 
 from __future__ import annotations
@@ -23,14 +25,14 @@ from fokd_pyg.training.experiment import gap_closed
 def train_teacher(config: TrainConfig) -> Path:
     """Train the map-based teacher into ``config.out/teacher``; its checkpoint."""
     out = Path(config.out) / "teacher"
-    train(replace(config, input="map", out=str(out)))
+    train(replace(config, input="map", out=str(out)), overwrite=True)
     return out / "last.pt"
 
 
 def train_mapless(config: TrainConfig) -> Path:
     """Train the mapless baseline with the same budget; its checkpoint."""
     out = Path(config.out) / "mapless"
-    train(replace(config, input="mapless", out=str(out)))
+    train(replace(config, input="mapless", out=str(out)), overwrite=True)
     return out / "last.pt"
 
 
@@ -38,7 +40,7 @@ def distill_student(config: TrainConfig, options: DistillOptions) -> Path:
     """Distil ``options.teacher`` into a mapless student (FOKD) with the same budget; its
     checkpoint."""
     out = Path(config.out) / "fokd"
-    distill(replace(config, input="mapless", out=str(out)), options)
+    distill(replace(config, input="mapless", out=str(out)), options, overwrite=True)
     return out / "last.pt"
 
 
