@@ -2,7 +2,8 @@
 
 ``L = L_pred + lambda_fd(epoch) * L_FKD + lambda_od(epoch) * L_OKD`` where
 
-* ``L_pred`` is the student's own prediction loss (:func:`fokd_pyg.losses.prediction_loss`);
+* ``L_pred`` is the student's prediction loss: its backbone's ``prediction_loss(out,
+  batch)`` when it defines one, else :func:`fokd_pyg.losses.prediction_loss`;
 * ``L_FKD`` is the *sum* over the distilled taps of each tap's feature KD loss
   (:class:`~fokd_pyg.distill.feature.FeatureDistillation`, a mean over its elements);
 * ``L_OKD`` is the output KD loss, regression + mode cross-entropy
@@ -368,7 +369,11 @@ class Distiller(nn.Module):
             )
 
         y, valid = self.targets(batch)
-        pred = prediction_loss(s_out, y, valid, self.student_distribution)
+        own_loss = getattr(self.student, "prediction_loss", None)
+        if own_loss is not None and self._targets is None:  # the backbone's own L_pred
+            pred = dict(own_loss(s_out, batch))
+        else:
+            pred = prediction_loss(s_out, y, valid, self.student_distribution)
         zero = pred["loss"].new_zeros(())
         losses: dict[str, Tensor] = {
             "pred": pred["loss"],

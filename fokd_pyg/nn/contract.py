@@ -22,6 +22,12 @@ and, per instance:
   ``T_fut`` (taken from the data the model is built for);
 * ``num_modes``: ``K``.
 
+Optionally a backbone defines its own loss, used instead of the library's prediction
+loss (:func:`fokd_pyg.losses.prediction_loss`): ``prediction_loss(out, data) -> dict`` of
+an output of its forward (``fokd train``, and the student's ``L_pred`` in distillation),
+or ``training_loss(data) -> dict`` when the loss needs more than the output (a teacher
+only). Both return scalars with at least ``"loss"``.
+
 :func:`check_backbone` verifies all of it; the registry calls it on every model it builds.
 """
 

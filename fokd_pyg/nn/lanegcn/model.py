@@ -2,10 +2,12 @@
 
 from __future__ import annotations
 
+import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 from torch_geometric.data import HeteroData
 
+from fokd_pyg.losses import agent_frame_targets, gaussian_nll, min_l2_mode
 from fokd_pyg.nn.contract import Recipe
 from fokd_pyg.nn.frames import to_agent_frame
 from fokd_pyg.nn.lanegcn.actor_net import ActorInputs, ActorNet, actor_inputs
@@ -21,6 +23,7 @@ from fokd_pyg.nn.lanegcn.lane_graph import (
     relation_names,
     scene_names,
 )
+from fokd_pyg.nn.lanegcn.loss import LaneGCNLoss
 from fokd_pyg.nn.taps import Tap
 
 __all__ = ["MAP_SOURCES", "LaneGCN"]
@@ -150,6 +153,7 @@ class LaneGCN(nn.Module):
         self.a2a = A2A(embed_dim, embed_dim)
         self.header = Header(embed_dim, future_steps, num_modes)
         self.variance_head = nn.Linear(embed_dim, 2 * future_steps)
+        self.loss = LaneGCNLoss()
         self.tap_agent, self.tap_map, self.tap_global = Tap("agent"), Tap("map"), Tap("global")
         self.tap_decoder_hidden = Tap("decoder_hidden")
 
@@ -217,3 +221,27 @@ class LaneGCN(nn.Module):
         scale = F.elu(self.variance_head(hidden)).view(offset.shape) + (1.0 + self.min_scale)
         loc = to_agent_frame(offset.reshape(n, -1, 2), data["agent"].heading).view(offset.shape)
         return {"loc": loc, "scale": scale, "pi": score}
+
+    def prediction_loss(self, out: dict[str, Tensor], data: HeteroData) -> dict[str, Tensor]:
+        """LaneGCN's loss of an output of :meth:`forward` on ``data`` (smooth-L1 of the
+        best mode, max-margin classification, :class:`~fokd_pyg.nn.lanegcn.loss.LaneGCNLoss`)
+        plus the Gaussian NLL of that mode's steps under the variance branch with the
+        locations detached, so that the scale is learnt without pulling the locations
+        (the branch and the hidden features it reads get its gradient).
+
+        Returns:
+            ``{"loss", "cls", "reg", "scale"}`` scalars.
+        """
+        y, valid = agent_frame_targets(data)
+        losses = self.loss(out, y, valid)
+        index, _ = min_l2_mode(out["loc"], y, valid)
+        rows = torch.arange(y.shape[0], device=y.device)
+        loc, scale = out["loc"][rows, index].detach(), out["scale"][rows, index]
+        element = gaussian_nll(loc[valid], scale[valid], y[valid])
+        scale_nll = element.mean() if element.numel() else scale.sum() * 0.0
+        return {
+            "loss": losses["loss"] + scale_nll,
+            "cls": losses["cls"],
+            "reg": losses["reg"],
+            "scale": scale_nll,
+        }
