@@ -154,6 +154,7 @@ def _eval(args: argparse.Namespace) -> int:
     from fokd_pyg.evaluate import evaluate, format_metrics
     from fokd_pyg.training import TrainConfig, load_dataset, load_trained, trained_config
     from fokd_pyg.training.options import cli_defaults, given_values
+    from fokd_pyg.training.setup import check_timing, open_scenes
 
     settings = {**cli_defaults(TrainConfig), **given_values(TrainConfig, args)}
     batch_size = settings.get("batch_size", TrainConfig.batch_size)
@@ -162,11 +163,14 @@ def _eval(args: argparse.Namespace) -> int:
     configs = {ckpt: trained_config(ckpt) for ckpt in args.ckpt}  # every file read first
     needs_lanes = any(c.input == "map" for c in configs.values())
     check_source(args.data, needs_lanes=needs_lanes, label="--data")
+    source = open_scenes(args.data, "--data")
+    models = {ckpt: load_trained(ckpt, device) for ckpt in args.ckpt}
+    for ckpt, (model, _) in models.items():  # a timing mismatch fails before any graph
+        check_timing(model, source, ckpt, args.data)
     rows = {}
-    for ckpt in args.ckpt:
-        model, config = load_trained(ckpt, device)
+    for ckpt, (model, config) in models.items():
         config.cache_dir = settings.get("cache_dir", TrainConfig.cache_dir)
-        dataset = load_dataset(args.data, config, settings.get("limit"), progress, label="--data")
+        dataset = load_dataset(source, config, settings.get("limit"), progress, label="--data")
         loader = DataLoader(dataset, batch_size=batch_size)
         metrics = evaluate(model, loader, k=args.k, device=device, progress=progress)
         rows[f"{Path(ckpt).parent.name}/{Path(ckpt).name}"] = metrics

@@ -20,7 +20,7 @@ from fokd_pyg.evaluate import evaluate
 from fokd_pyg.training.checkpoint import load_checkpoint, load_trained
 from fokd_pyg.training.config import RUN_DEFINING_FIELDS, TrainConfig
 from fokd_pyg.training.loop import train
-from fokd_pyg.training.setup import load_dataset
+from fokd_pyg.training.setup import load_dataset, with_data_timing
 
 __all__ = [
     "ABLATIONS",
@@ -122,7 +122,7 @@ def reusable_run(out: Path, config: TrainConfig) -> str | None:
     if saved.get("distill"):
         # a run saved before a DistillOptions field existed ran with its default
         saved["distill"] = {**_DISTILL_DEFAULTS, **saved["distill"]}
-    wanted = asdict(config)
+    wanted = asdict(with_data_timing(config))  # as train() saves it
     if any(saved.get(key) != wanted[key] for key in RUN_DEFINING_FIELDS):
         return None
     return "finished" if ckpt["epoch"] + 1 >= config.epochs else "partial"

@@ -56,7 +56,13 @@ from fokd_pyg.training.errors import NonFiniteLoss
 from fokd_pyg.training.objective import PredictionObjective, predictor_of
 from fokd_pyg.training.optim import build_optimizer, retarget_schedule
 from fokd_pyg.training.run_log import write_logs
-from fokd_pyg.training.setup import build_model, load_dataset, open_scenes, seed_everything
+from fokd_pyg.training.setup import (
+    build_model,
+    load_dataset,
+    open_scenes,
+    seed_everything,
+    with_data_timing,
+)
 from fokd_pyg.training.warm_start import warm_start
 
 __all__ = ["BEST_METRIC", "train"]
@@ -90,6 +96,7 @@ def train(
     check_config(config)
     if config.threads:
         torch.set_num_threads(config.threads)
+    config = with_data_timing(config)  # the model's steps are the data's (saved with it)
     ranks = Ranks(config.device)
     reads = {"init_from": config.init_from, **(reads or {})}
     try:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import random
+from dataclasses import replace
 from typing import Any
 
 import numpy as np
@@ -17,7 +18,19 @@ from fokd_pyg.nn.registry import build_backbone
 from fokd_pyg.training.config import TrainConfig
 from fokd_pyg.training.errors import UserError
 
-__all__ = ["build_model", "load_dataset", "open_scenes", "seed_everything"]
+__all__ = [
+    "TIMING_KWARGS",
+    "build_model",
+    "check_timing",
+    "data_timing",
+    "load_dataset",
+    "open_scenes",
+    "seed_everything",
+    "with_data_timing",
+]
+
+#: The backbone arguments that set its timing (observed and predicted steps).
+TIMING_KWARGS = ("historical_steps", "future_steps")
 
 
 def seed_everything(seed: int) -> None:
@@ -70,3 +83,48 @@ def load_dataset(
     if limit is not None:
         dataset = Subset(dataset, range(min(limit, len(dataset))))
     return dataset
+
+
+def data_timing(source: SceneSource) -> tuple[int, int]:
+    """Observed and future steps ``(T_obs, T_fut)`` of a source's scenes (its first one)."""
+    scene = source[0]
+    return int(scene.num_obs), int(scene.num_future)
+
+
+def with_data_timing(config: TrainConfig, source: SceneSource | None = None) -> TrainConfig:
+    """``config`` with the backbone's timing (``historical_steps``, ``future_steps`` in
+    ``model_kwargs``) taken from its training data, so that a model is built for the data
+    it trains on and its checkpoint records the timing.
+
+    Raises:
+        UserError: when ``model_kwargs`` already gives a timing the data does not have,
+            naming both.
+    """
+    source = source if source is not None else open_scenes(config.data, "data")
+    timing = dict(zip(TIMING_KWARGS, data_timing(source), strict=True))
+    kwargs = dict(config.model_kwargs)
+    for key, value in timing.items():
+        given = kwargs.get(key)
+        if given is not None and given != value:
+            raise UserError(
+                f"the model is set for {key}={given} but data {config.data!r} has "
+                f"{value} ({timing['historical_steps']} observed + {timing['future_steps']} "
+                "future steps)"
+            )
+        kwargs[key] = value
+    return replace(config, model_kwargs=kwargs)
+
+
+def check_timing(model: nn.Module, source: SceneSource, checkpoint: str, spec: str) -> None:
+    """Refuse to evaluate ``model`` (from ``checkpoint``) on data of another timing.
+
+    Raises:
+        UserError: naming the checkpoint's and the data's observed + future steps.
+    """
+    obs, fut = data_timing(source)
+    mine = (getattr(model, "historical_steps", obs), getattr(model, "future_steps", fut))
+    if mine != (obs, fut):
+        raise UserError(
+            f"checkpoint {checkpoint} predicts {mine[1]} future steps from {mine[0]} observed "
+            f"ones; data {spec!r} has {obs} observed + {fut} future steps"
+        )
