@@ -6,6 +6,7 @@ from collections.abc import Iterable
 
 import torch
 from torch import Tensor, nn
+from torch_geometric.data import HeteroData
 from tqdm.auto import tqdm
 
 from fokd_pyg.losses import agent_frame_targets
@@ -14,7 +15,7 @@ from fokd_pyg.metrics import ForecastMetrics
 __all__ = ["evaluate", "focal_predictions", "format_metrics"]
 
 
-def focal_predictions(batch: object, out: dict[str, Tensor]) -> tuple[Tensor, Tensor, Tensor]:
+def focal_predictions(batch: HeteroData, out: dict[str, Tensor]) -> tuple[Tensor, Tensor, Tensor]:
     """The focal agents' predictions of a batch, in their own frames.
 
     Returns:

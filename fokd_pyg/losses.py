@@ -40,6 +40,7 @@ import math
 import torch
 import torch.nn.functional as F
 from torch import Tensor
+from torch_geometric.data import HeteroData
 
 from fokd_pyg.shapes import check_modes_and_target
 
@@ -195,7 +196,7 @@ def prediction_loss(
     return {"reg": reg, "cls": cls, "loss": reg + cls}
 
 
-def agent_frame_targets(batch: object, num_obs: int | None = None) -> tuple[Tensor, Tensor]:
+def agent_frame_targets(batch: HeteroData, num_obs: int | None = None) -> tuple[Tensor, Tensor]:
     """Targets of a :class:`~fokd_pyg.graph.SceneGraph` batch in each agent's own frame.
 
     ``agent.y`` (scene frame, relative to the current position) is rotated by minus each
@@ -222,7 +223,7 @@ def agent_frame_targets(batch: object, num_obs: int | None = None) -> tuple[Tens
     return rotated, valid
 
 
-def training_targets(model: object, batch: object) -> tuple[Tensor, Tensor]:
+def training_targets(model: object, batch: HeteroData) -> tuple[Tensor, Tensor]:
     """``(y [N, T_fut, 2], valid [N, T_fut])`` that ``model`` is trained on:
     ``model.targets(batch)`` where the model defines it (a VectorNet trained on focal
     agents only masks the others out), else :func:`agent_frame_targets`."""

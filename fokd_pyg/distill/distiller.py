@@ -39,10 +39,11 @@ from __future__ import annotations
 
 import copy
 from collections.abc import Callable, Iterator, Mapping, Sequence
-from typing import Any
+from typing import Any, TypedDict
 
 import torch
 from torch import Tensor, nn
+from torch_geometric.data import HeteroData
 
 from fokd_pyg.distill.feature import FeatureDistillation
 from fokd_pyg.distill.goal_heatmap import (
@@ -53,12 +54,21 @@ from fokd_pyg.distill.goal_heatmap import (
 from fokd_pyg.distill.output import OutputDistillation
 from fokd_pyg.distill.schedule import Schedule, parse_schedule
 from fokd_pyg.losses import prediction_loss, training_targets
-from fokd_pyg.nn.taps import TapRecorder, find_taps
+from fokd_pyg.nn.taps import TapRecord, TapRecorder, find_taps
 
 __all__ = ["Distiller", "TeacherOutputs", "declared"]
 
-#: ``{"taps": {name: TapRecord}, "out": {"loc": ..., "scale": ..., "pi": ...}}``.
-TeacherOutputs = dict[str, Any]
+
+class TeacherOutputs(TypedDict):
+    """What the teacher gives the losses of one batch (live, or from the teacher cache).
+
+    * ``taps``: tap name -> the teacher's :class:`~fokd_pyg.nn.taps.TapRecord` ``[N, D]``;
+    * ``out``: its output (``loc`` / ``scale`` ``[N, K, T, 2]``, ``pi [N, K]``; a
+      goal-based teacher adds its goals).
+    """
+
+    taps: dict[str, TapRecord]
+    out: dict[str, Tensor]
 
 
 def declared(model: nn.Module, field: str, role: str) -> Any:
@@ -230,7 +240,7 @@ class Distiller(nn.Module):
         cls,
         teacher: nn.Module,
         student: nn.Module,
-        batch: Any,
+        batch: HeteroData,
         feature_taps: Sequence[str] | None = None,
         **kwargs: Any,
     ) -> Distiller:
@@ -304,13 +314,13 @@ class Distiller(nn.Module):
         return copy.deepcopy(self.student) if copy_module else self.student
 
     # ------------------------------------------------------------------ forward
-    def targets(self, batch: Any) -> tuple[Tensor, Tensor]:
+    def targets(self, batch: HeteroData) -> tuple[Tensor, Tensor]:
         """``(y [N, T, 2], valid [N, T])`` of ``batch`` in the agents' frames."""
         if self._targets is not None:
             return self._targets(batch)
         return training_targets(self.student, batch)
 
-    def run_teacher(self, batch: Any) -> TeacherOutputs:
+    def run_teacher(self, batch: HeteroData) -> TeacherOutputs:
         """The teacher's taps and outputs on ``batch`` (eval mode, no grad, detached)."""
         if self.teacher is None:
             raise RuntimeError("this Distiller has no teacher: pass teacher_outputs")
@@ -337,7 +347,7 @@ class Distiller(nn.Module):
 
     def forward(
         self,
-        batch: Any,
+        batch: HeteroData,
         epoch: int = 0,
         teacher_outputs: TeacherOutputs | None = None,
         generator: torch.Generator | None = None,

@@ -24,6 +24,7 @@ import torch
 import torch.distributed as dist
 from torch import Tensor, nn
 from torch.utils.data import Subset
+from torch_geometric.data import HeteroData
 from torch_geometric.loader import DataLoader
 
 from fokd_pyg.distill.distiller import Distiller, declared
@@ -143,7 +144,7 @@ class DistillObjective(nn.Module):
         self.cached = True
         return TeacherAnnotated(dataset, cache)
 
-    def forward(self, batch: Any, epoch: int = 0) -> dict[str, Tensor]:
+    def forward(self, batch: HeteroData, epoch: int = 0) -> dict[str, Tensor]:
         teacher = None
         if self.cached:
             teacher = teacher_outputs_from_batch(batch, self.distiller.feature_taps)
@@ -276,5 +277,5 @@ def distill(
         return DistillObjective(distiller, cache)
 
     torch.manual_seed(config.seed)
-    reads = {"teacher": options.teacher}
+    reads: dict[str, str | None] = {"teacher": options.teacher}
     return train(config, factory, resume=resume, overwrite=overwrite, wait=wait, reads=reads)

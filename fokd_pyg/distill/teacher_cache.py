@@ -30,9 +30,11 @@ from typing import Any
 
 import torch
 from torch import Tensor, nn
+from torch_geometric.data import HeteroData
 from torch_geometric.loader import DataLoader
 from tqdm.auto import tqdm
 
+from fokd_pyg.distill.distiller import TeacherOutputs
 from fokd_pyg.files import atomic_write
 from fokd_pyg.nn.taps import TapRecord, TapRecorder
 
@@ -231,7 +233,7 @@ class TeacherAnnotated(torch.utils.data.Dataset):
         return graph
 
 
-def teacher_outputs_from_batch(batch: Any, taps: Sequence[str]) -> dict[str, Any]:
+def teacher_outputs_from_batch(batch: HeteroData, taps: Sequence[str]) -> TeacherOutputs:
     """The Distiller's ``teacher_outputs`` from a batch of :class:`TeacherAnnotated` graphs
     (float32 again)."""
     agent = batch["agent"]

@@ -139,11 +139,10 @@ def _run_one(config: TrainConfig, options: DistillOptions | None) -> float:
         return 0.0
     resume = state == "partial"
     # a folder of another run is trained afresh; one another process trains is waited for
-    flags = {"resume": resume, "overwrite": not resume, "wait": True}
     if options is None:
-        train(config, **flags)
+        train(config, resume=resume, overwrite=not resume, wait=True)
     else:
-        distill(config, options, **flags)
+        distill(config, options, resume=resume, overwrite=not resume, wait=True)
     return time.perf_counter() - start
 
 
@@ -197,7 +196,9 @@ def train_teachers(
     """Train (or reuse, or resume) several teachers, ``jobs`` at a time: the teachers of
     all seeds of a comparison before their students, so that two teachers share a 2-core
     CPU instead of one teacher running alone. Folder -> seconds."""
-    pending = {cfg.out: (cfg, None) for cfg in configs}
+    pending: dict[str, tuple[TrainConfig, DistillOptions | None]] = {
+        cfg.out: (cfg, None) for cfg in configs
+    }
     threads = configs[0].threads if configs else None
     return _run_all(pending, jobs, threads, log)
 

@@ -188,7 +188,7 @@ def _train(
     trained: nn.Module = objective
     if ranks.world > 1:
         trained = nn.parallel.DistributedDataParallel(objective, find_unused_parameters=True)
-    sampler = DistributedSampler(
+    sampler: DistributedSampler[Any] = DistributedSampler(
         train_set,
         num_replicas=ranks.world,
         rank=ranks.rank,
@@ -228,7 +228,7 @@ def _train(
             record.update({f"val/{k}": v for k, v in metrics.items()})
         record["seconds"] = time.perf_counter() - start
         log.append(record)
-        states = [rng_state()]
+        states: list[Any] = [rng_state()]
         if ranks.world > 1:
             states = [None] * ranks.world
             dist.all_gather_object(states, rng_state())

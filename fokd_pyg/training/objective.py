@@ -9,9 +9,10 @@ also define ``prepare_dataset(dataset, progress) -> dataset`` (the teacher cache
 
 from __future__ import annotations
 
-from typing import Any, Protocol, runtime_checkable
+from typing import Protocol, runtime_checkable
 
 from torch import Tensor, nn
+from torch_geometric.data import HeteroData
 
 from fokd_pyg.losses import prediction_loss, training_targets
 
@@ -25,7 +26,7 @@ class Objective(Protocol):
     @property
     def predictor(self) -> nn.Module: ...
 
-    def __call__(self, batch: Any, epoch: int = 0) -> dict[str, Tensor]: ...
+    def __call__(self, batch: HeteroData, epoch: int = 0) -> dict[str, Tensor]: ...
 
 
 class PredictionObjective(nn.Module):
@@ -41,14 +42,14 @@ class PredictionObjective(nn.Module):
     def predictor(self) -> nn.Module:
         return self.model
 
-    def forward(self, batch: Any, epoch: int = 0) -> dict[str, Tensor]:
+    def forward(self, batch: HeteroData, epoch: int = 0) -> dict[str, Tensor]:
         own = getattr(self.model, "training_loss", None)
         if own is not None:
             return dict(own(batch))
         return backbone_loss(self.model, self.model(batch), batch)
 
 
-def backbone_loss(model: nn.Module, out: dict[str, Tensor], batch: Any) -> dict[str, Tensor]:
+def backbone_loss(model: nn.Module, out: dict[str, Tensor], batch: HeteroData) -> dict[str, Tensor]:
     """The loss of ``model``'s output ``out`` on ``batch``: the backbone's own
     ``prediction_loss(out, batch)`` when it defines one (LaneGCN's), else the library's
     (WTA regression NLL + soft-target mode classification on ``targets(batch)``,

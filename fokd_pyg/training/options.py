@@ -214,7 +214,7 @@ def default_text_of(f: Field) -> str:
         return f.metadata["shown"]
     shown = f.metadata.get("cli_default", MISSING)
     if shown is MISSING:
-        shown = f.default if f.default is not MISSING else f.default_factory()  # type: ignore[misc]
+        shown = f.default if f.default is not MISSING else f.default_factory()  # type: ignore[misc,operator]
     if f.metadata.get("kind") == "json":
         shown = json.dumps(shown)
     return str(shown)

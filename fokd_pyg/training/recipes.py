@@ -25,7 +25,7 @@ RECIPES = ("default", "paper")
 
 def recipe_of(backbone: str, name: str) -> Recipe:
     """Recipe ``name`` of backbone ``backbone``."""
-    recipes = backbone_class(backbone).recipes
+    recipes: dict[str, Recipe] = getattr(backbone_class(backbone), "recipes")  # noqa: B009
     if name not in recipes:
         raise UserError(f"--recipe {name!r}: backbone {backbone!r} has {', '.join(recipes)}")
     return recipes[name]
@@ -49,7 +49,7 @@ def distill_values(backbone: str, recipe: str, given: dict[str, Any]) -> dict[st
     }
     values.update(chosen.distill)
     values.update(given)
-    fd, od = backbone_class(backbone).paper_schedules
+    fd, od = getattr(backbone_class(backbone), "paper_schedules")  # noqa: B009
     if values.get("lambda_fd") is None:
         values["lambda_fd"] = fd
     if values.get("lambda_od") is None:

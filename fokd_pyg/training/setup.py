@@ -73,7 +73,7 @@ def load_dataset(
     or a source), the first ``limit`` scenes when given."""
     source = open_scenes(spec, label) if isinstance(spec, str) else spec
     graph_kwargs = {"radius": config.radius, "proxy_stride": config.proxy_stride}
-    dataset = SceneGraphDataset(
+    dataset: Any = SceneGraphDataset(
         source,
         config.cache_dir,
         graph_kwargs,

@@ -326,8 +326,8 @@ def _finish(
             dst.append(np.array([first[b]]))
     successor = np.stack([np.concatenate(src), np.concatenate(dst)]).astype(np.int64)
     lat_src, lat_dst = [], []
-    for i in np.flatnonzero(right >= 0):
-        j = right[i]
+    for i in np.flatnonzero(right >= 0).tolist():
+        j = int(right[i])
         n = min(num_seg[i], num_seg[j])
         lat_src.append(first[i] + np.arange(n))
         lat_dst.append(first[j] + np.arange(n))

@@ -22,6 +22,7 @@ Positions are looked up once at the end from the recorded arc positions.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -50,9 +51,9 @@ class DriverParams:
     solid: np.ndarray
 
 
-def _pad(rows: list[list[float]], fill: float, dtype: type = float) -> np.ndarray:
+def _pad(rows: Sequence[Sequence[float]], fill: float, dtype: type = float) -> np.ndarray:
     width = max(len(r) for r in rows)
-    out = np.full((len(rows), width), fill, dtype)
+    out: np.ndarray = np.full((len(rows), width), fill, dtype)
     for i, r in enumerate(rows):
         out[i, : len(r)] = r
     return out
