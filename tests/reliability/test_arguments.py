@@ -104,7 +104,8 @@ def test_distill_takes_backbone_modes_and_data_from_the_teacher(
     assert result.status == 0, result.err
     saved = torch.load(tmp_path / "s" / "last.pt")["config"]
     assert (saved["backbone"], saved["num_modes"], saved["data"]) == ("track-mlp", 6, data)
-    assert saved["model_kwargs"] == {"embed_dim": 8} and saved["input"] == "mapless"
+    timing = {"historical_steps": 20, "future_steps": 30}  # recorded from the data
+    assert saved["model_kwargs"] == {"embed_dim": 8, **timing} and saved["input"] == "mapless"
 
 
 @pytest.mark.parametrize(
