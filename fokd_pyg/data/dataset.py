@@ -24,10 +24,10 @@ schema gives a new folder and a stale cache is never read. The folder holds
 Both are written to a temporary file in the folder and moved into place with
 ``os.replace``. On open every shard is read, checked against the manifest and decoded; a
 missing, truncated, corrupt or mismatching shard is rebuilt with a warning naming the
-file (a bad or stale manifest rebuilds the whole cache). All graphs then stay in memory
-(Argoverse 1 mini train: 381 MB on disk, about 390 MB resident, reopened with checksums
-in about 1 s, ``ds[i]`` under 1 ms), so shuffled access never touches the disk;
-``mmap=True`` maps them instead (reopened in 0.15 s), for caches larger than memory.
+file (a bad or stale manifest rebuilds the whole cache). All graphs then stay in memory,
+so shuffled access never touches the disk;
+``mmap=True`` maps them instead, for caches larger than memory; by default a cache
+larger than :func:`mmap_threshold` (a quarter of RAM) is mapped.
 ``ds[i]`` slices a graph out as fresh tensors: a model that mutates its input cannot
 corrupt the cache.
 
@@ -82,7 +82,7 @@ from fokd_pyg.files import atomic_write, exclusive_lock
 from fokd_pyg.graph import SceneGraph, build_graph
 from fokd_pyg.scene import SceneError
 
-__all__ = ["SCHEMA_VERSION", "SceneGraphDataset", "cache_folder_name"]
+__all__ = ["SCHEMA_VERSION", "SceneGraphDataset", "cache_folder_name", "mmap_threshold"]
 
 _MANIFEST = "manifest.json"
 
@@ -97,6 +97,18 @@ def cache_folder_name(source: SceneSource, graph_kwargs: dict[str, Any]) -> tupl
     digest = hashlib.sha1(text.encode()).hexdigest()[:12]
     name = re.sub(r"[^A-Za-z0-9._-]+", "_", str(source.name)).strip("._-")[-60:] or "source"
     return f"{name}-{digest}", json.loads(text)
+
+
+def mmap_threshold() -> int:
+    """Cache size in bytes above which the shards are memory-mapped by default:
+    ``$FOKD_MMAP_BYTES``, else a quarter of the machine's physical memory."""
+    env = os.environ.get("FOKD_MMAP_BYTES")
+    if env:
+        return int(env)
+    try:
+        return os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES") // 4
+    except (ValueError, OSError, AttributeError):  # pragma: no cover - not POSIX
+        return 4 << 30
 
 
 def _atomic_write(path: Path, payload: bytes) -> None:
@@ -181,6 +193,7 @@ class SceneGraphDataset(Dataset):
         mmap: Memory-map the shards instead of reading them: opening checks file sizes
             (not checksums) and the OS pages graphs in on access, for caches beyond RAM.
             Rebuilds replace files, so live maps stay valid; never edit shards in place.
+            None (the default): map when the cache is larger than :func:`mmap_threshold`.
 
     ``ds[i]`` is the :class:`~fokd_pyg.graph.SceneGraph` of ``source[i]``.
     """
@@ -195,7 +208,7 @@ class SceneGraphDataset(Dataset):
         transform: Callable[[Any], Any] | None = None,
         shard_size: int = 256,
         start_method: str | None = None,
-        mmap: bool = False,
+        mmap: bool | None = None,
     ) -> None:
         methods = mp.get_all_start_methods()
         default = "forkserver" if "forkserver" in methods else "spawn"
@@ -205,6 +218,7 @@ class SceneGraphDataset(Dataset):
         if workers < 0 or shard_size < 1:
             raise ValueError(f"need workers >= 0 and shard_size >= 1, got {workers}, {shard_size}")
         self.source, self.mmap = source, mmap
+        self._cache_bytes = 0
         self.graph_kwargs = dict(graph_kwargs or {})
         try:
             folder_name, self.key = cache_folder_name(source, self.graph_kwargs)
@@ -216,6 +230,13 @@ class SceneGraphDataset(Dataset):
         self._where: list[tuple[int, int]] = []  # graph -> (shard, index in shard)
         with _cache_lock(self.cache_dir):
             self._open(workers, progress, shard_size)
+
+    @property
+    def mapped(self) -> bool:
+        """Whether the shards are memory-mapped (``mmap``, or by size when it is None)."""
+        if self.mmap is not None:
+            return self.mmap
+        return self._cache_bytes > mmap_threshold()
 
     @property
     def processed_dir(self) -> str:
@@ -242,6 +263,7 @@ class SceneGraphDataset(Dataset):
             manifest = {"key": self.key, "num_graphs": total, "shards": shards}
         loaded: dict[str, DecodedShard] = {}
         todo = []
+        self._cache_bytes = sum(int(s.get("bytes", 0)) for s in manifest["shards"])
         for shard in manifest["shards"]:
             graphs = self._load_shard(shard) if "sha1" in shard else None
             if graphs is None:
@@ -251,6 +273,7 @@ class SceneGraphDataset(Dataset):
         if todo:
             built = {e["file"]: e for e in self._build(todo, workers, progress)}
             manifest["shards"] = [built.get(s["file"], s) for s in manifest["shards"]]
+            self._cache_bytes = sum(int(s.get("bytes", 0)) for s in manifest["shards"])
             for shard in todo:
                 graphs = self._load_shard(built[shard["file"]], warn=False)
                 if graphs is None:
@@ -291,7 +314,7 @@ class SceneGraphDataset(Dataset):
             size = path.stat().st_size
             if size != shard["bytes"]:
                 raise ValueError(f"{size} bytes, manifest says {shard['bytes']}")
-            if self.mmap:
+            if self.mapped:
                 content = torch.load(path, mmap=True, weights_only=True)
             else:
                 payload = path.read_bytes()

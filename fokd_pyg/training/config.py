@@ -49,6 +49,10 @@ class TrainConfig:
     limit: int | None = option(None, "first N training scenes", "positive_int")
     val_limit: int | None = option(None, "first N validation scenes", "positive_int")
     cache_dir: str = option(".cache/fokd", "folder of the graph and teacher caches")
+    cache_mmap: str = option(
+        "auto", "memory-map the graph cache (auto: when it is larger than a quarter of RAM)",
+        "choice", choices=("auto", "on", "off"),
+    )  # fmt: skip
     preprocess_workers: int = option(
         0, "processes that build the graph cache (0: in this process)", "nonneg_int",
         cli_default=2,

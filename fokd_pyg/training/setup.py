@@ -79,6 +79,7 @@ def load_dataset(
         graph_kwargs,
         workers=config.preprocess_workers,
         progress=progress,
+        mmap={"auto": None, "on": True, "off": False}[config.cache_mmap],
     )
     if limit is not None:
         dataset = Subset(dataset, range(min(limit, len(dataset))))

@@ -153,6 +153,21 @@ def test_memory_mapped_open_reads_the_same_graphs(tmp_path: Path) -> None:
     assert_same_graph(repaired[8], build_graph(source[8]))
 
 
+def test_a_cache_larger_than_the_threshold_is_mapped_by_default(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    source = RandomSource(6)
+    built = open_ds(source, tmp_path, shard_size=4)  # fresh build, default threshold
+    assert not built.mapped
+    monkeypatch.setenv("FOKD_MMAP_BYTES", "1")  # every cache is "large"
+    mapped = open_ds(source, tmp_path, shard_size=4)
+    assert mapped.mapped and not open_ds(source, tmp_path, shard_size=4, mmap=False).mapped
+    assert_same_graph(mapped[5], build_graph(source[5]))
+    monkeypatch.setenv("FOKD_MMAP_BYTES", str(10**12))
+    assert not open_ds(source, tmp_path, shard_size=4).mapped
+    assert open_ds(source, tmp_path, shard_size=4, mmap=True).mapped
+
+
 def test_cache_hit_reads_no_scene(tmp_path: Path) -> None:
     open_ds(RandomSource(10), tmp_path, shard_size=4)
     source = RandomSource(10)
