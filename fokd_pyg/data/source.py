@@ -8,7 +8,7 @@ from typing import Any, Protocol, runtime_checkable
 
 from fokd_pyg.scene import Scene
 
-__all__ = ["SceneSource", "data_root"]
+__all__ = ["FirstScenes", "SceneSource", "data_root"]
 
 
 @runtime_checkable
@@ -37,3 +37,33 @@ def data_root() -> Path | None:
     if env and Path(env).is_dir():
         return Path(env)
     return None
+
+
+class FirstScenes:
+    """The first ``count`` scenes of ``source`` (all of them when it has fewer), as a
+    source of their own: a dataset built from it reads and caches only those scenes.
+
+    Args:
+        source: Any :class:`SceneSource`.
+        count: How many scenes, >= 1.
+    """
+
+    def __init__(self, source: SceneSource, count: int) -> None:
+        if count < 1:
+            raise ValueError(f"count must be >= 1, got {count}")
+        self.source, self.count = source, min(int(count), len(source))
+        self.name = f"{source.name}-first{self.count}"
+
+    def __len__(self) -> int:
+        return self.count
+
+    def __getitem__(self, index: int) -> Scene:
+        if not -self.count <= index < self.count:
+            raise IndexError(f"scene {index} out of range for {self.count} scenes")
+        return self.source[index % self.count]
+
+    def cache_key(self) -> dict[str, Any]:
+        return {**self.source.cache_key(), "first": self.count}
+
+    def __repr__(self) -> str:
+        return f"FirstScenes({self.source!r}, {self.count})"

@@ -9,11 +9,10 @@ from typing import Any
 import numpy as np
 import torch
 from torch import nn
-from torch.utils.data import Subset
 
 from fokd_pyg.data.dataset import SceneGraphDataset
 from fokd_pyg.data.registry import open_source
-from fokd_pyg.data.source import SceneSource
+from fokd_pyg.data.source import FirstScenes, SceneSource
 from fokd_pyg.nn.registry import build_backbone
 from fokd_pyg.training.config import TrainConfig
 from fokd_pyg.training.errors import UserError
@@ -70,8 +69,11 @@ def load_dataset(
     label: str = "data",
 ) -> Any:
     """The cached graph dataset of source ``spec`` (a spec, opened by :func:`open_scenes`,
-    or a source), the first ``limit`` scenes when given."""
+    or a source); with ``limit``, of its first ``limit`` scenes only (only they are read,
+    built and cached, :class:`~fokd_pyg.data.source.FirstScenes`)."""
     source = open_scenes(spec, label) if isinstance(spec, str) else spec
+    if limit is not None:
+        source = FirstScenes(source, limit)
     graph_kwargs = {"radius": config.radius, "proxy_stride": config.proxy_stride}
     dataset: Any = SceneGraphDataset(
         source,
@@ -81,8 +83,6 @@ def load_dataset(
         progress=progress,
         mmap={"auto": None, "on": True, "off": False}[config.cache_mmap],
     )
-    if limit is not None:
-        dataset = Subset(dataset, range(min(limit, len(dataset))))
     return dataset
 
 

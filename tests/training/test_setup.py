@@ -52,3 +52,40 @@ def test_av2_timing_trains_with_the_defaults_and_eval_names_a_mismatch(
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "predicts 30 future steps from 20 observed" in err[0]
     assert "50 observed + 60 future" in err[0]
+
+
+class _Counting:
+    """A synthetic source that counts the scenes read."""
+
+    def __init__(self, scenes: int) -> None:
+        self.inner = open_source(f"synthetic:scenes={scenes},seed=4")
+        self.name, self.reads = "counting", 0
+
+    def __len__(self) -> int:
+        return len(self.inner)
+
+    def __getitem__(self, index: int):  # noqa: ANN204
+        self.reads += 1
+        return self.inner[index]
+
+    def cache_key(self) -> dict:
+        return {"counting": self.inner.cache_key()}
+
+
+def test_a_limit_reads_builds_and_caches_only_those_scenes(tmp_path: Path) -> None:
+    from fokd_pyg.data.source import FirstScenes
+    from fokd_pyg.training.setup import load_dataset
+
+    source = _Counting(12)
+    config = TrainConfig(cache_dir=str(tmp_path))
+    limited = load_dataset(source, config, limit=3, progress=False)
+    assert len(limited) == 3 and source.reads == 3
+    assert (
+        limited[2]["agent"].num_nodes
+        == load_dataset(FirstScenes(_Counting(12), 3), config, progress=False)[2]["agent"].num_nodes
+    )
+    assert len(load_dataset(source, config, limit=50, progress=False)) == 12  # all of them
+    with pytest.raises(ValueError, match="count must be >= 1"):
+        FirstScenes(source, 0)
+    with pytest.raises(IndexError, match="out of range for 3 scenes"):
+        FirstScenes(source, 3)[3]
