@@ -44,11 +44,14 @@ not this library's call to make. If a scene fails, the error propagates (a sourc
 wrapped in a ``RuntimeError`` naming the source and scene index) and neither the shards
 of that build, nor its temporary files, nor a manifest are left on disk. Opening holds an
 ``flock`` on ``root/.<folder>.lock``, so processes that open one cache at once (the
-ranks of a ``torchrun`` job) build it once; the others wait, then read it.
+ranks of a ``torchrun`` job) build it once; the others wait, then read it. A complete
+cache on a read-only file system is read without the lock. Build workers end themselves
+when the process that started them is gone (killed), instead of building on.
 """
 
 from __future__ import annotations
 
+import errno
 import hashlib
 import inspect
 import io
@@ -58,11 +61,13 @@ import os
 import pickle
 import re
 import sys
+import threading
+import time
 import warnings
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from concurrent.futures.process import BrokenProcessPool
-from contextlib import AbstractContextManager
+from contextlib import ExitStack, contextmanager
 from pathlib import Path
 from typing import Any
 
@@ -78,7 +83,7 @@ from fokd_pyg.data.shard_codec import (
     encode_shard,
 )
 from fokd_pyg.data.source import SceneSource
-from fokd_pyg.files import atomic_write, exclusive_lock
+from fokd_pyg.files import OutputError, atomic_write, exclusive_lock
 from fokd_pyg.graph import SceneGraph, build_graph
 from fokd_pyg.scene import SceneError
 
@@ -116,20 +121,50 @@ def _atomic_write(path: Path, payload: bytes) -> None:
         f.write(payload)
 
 
-def _cache_lock(cache_dir: Path) -> AbstractContextManager[None]:
-    """An exclusive lock on ``cache_dir`` (a sibling lock file)."""
-    cache_dir.parent.mkdir(parents=True, exist_ok=True)
-    return exclusive_lock(cache_dir.parent / f".{cache_dir.name}.lock")
+@contextmanager
+def _cache_lock(cache_dir: Path) -> Iterator[None]:
+    """An exclusive lock on ``cache_dir`` (a sibling lock file), or none on a read-only
+    file system when the cache is complete (it is then read as it is; only a rebuild
+    would write, and that fails naming the file)."""
+    with ExitStack() as stack:
+        try:
+            cache_dir.parent.mkdir(parents=True, exist_ok=True)
+            stack.enter_context(exclusive_lock(cache_dir.parent / f".{cache_dir.name}.lock"))
+        except OSError as exc:
+            unwritable = exc.errno in (errno.EROFS, errno.EACCES, errno.EPERM)
+            if not (unwritable and (cache_dir / _MANIFEST).is_file()):
+                raise OutputError(
+                    exc.errno, f"cannot lock the graph cache {cache_dir}: {exc.strerror or exc}"
+                ) from exc
+        yield
+
+
+def _exit_with_parent(pid: int, interval: float = 1.0) -> None:
+    """End this (worker) process soon after process ``pid`` is gone: a watcher thread."""
+
+    def watch() -> None:
+        while True:
+            time.sleep(interval)
+            try:
+                os.kill(pid, 0)
+            except ProcessLookupError:
+                os._exit(3)
+            except PermissionError:  # alive, another user's
+                pass
+
+    threading.Thread(target=watch, name="fokd-parent-watch", daemon=True).start()
 
 
 _WORKER: dict[str, Any] = {}
 
 
-def _worker_init(sys_path: list[str], payload: bytes) -> None:
+def _worker_init(sys_path: list[str], payload: bytes, parent: int) -> None:
     # The parent's sys.path first (a forkserver on Python 3.11 does not pass it on), then
-    # the source, whose class may live in a module only that path can import.
+    # the source, whose class may live in a module only that path can import. A worker's
+    # OS parent is the forkserver, which outlives a killed run: watch the run itself.
     sys.path[:0] = [p for p in sys_path if p not in sys.path]
     _WORKER.update(pickle.loads(payload))
+    _exit_with_parent(parent)
 
 
 def _build_shard(
@@ -372,7 +407,7 @@ class SceneGraphDataset(Dataset):
             raise TypeError(
                 f"workers > 0 needs a picklable source; {self.source.name}: {exc}"
             ) from exc
-        init = (list(sys.path), payload)
+        init = (list(sys.path), payload, os.getpid())
         done = []
         with ProcessPoolExecutor(min(workers, len(shards)), ctx, _worker_init, init) as pool:
             try:

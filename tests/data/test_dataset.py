@@ -354,3 +354,40 @@ def test_argoverse1_mini_scenes_round_trip(shared_data: Path, tmp_path: Path) ->
     for i in (0, 4, 5, 11):
         assert_same_graph(ds[i], build_graph(source[i]))
     assert ds[11].scene_id == source[11].scene_id
+
+
+def test_a_complete_cache_reads_on_a_read_only_file_system(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    import errno
+
+    from fokd_pyg.files import OutputError
+
+    source = RandomSource(5)
+    open_ds(source, tmp_path, shard_size=4)
+
+    def read_only(*args: Any, **kwargs: Any) -> Any:
+        raise OSError(errno.EROFS, "Read-only file system")
+
+    monkeypatch.setattr(dataset_module, "exclusive_lock", read_only)
+    ds = open_ds(source, tmp_path, shard_size=4)  # complete: read without the lock
+    assert_same_graph(ds[4], build_graph(source[4]))
+    with pytest.raises(OutputError, match="cannot lock the graph cache .*Read-only"):
+        open_ds(RandomSource(7), tmp_path / "other", shard_size=4)  # would need building
+
+
+def test_a_build_worker_ends_when_its_run_is_gone(tmp_path: Path) -> None:
+    import subprocess
+    import sys
+
+    gone = subprocess.run([sys.executable, "-c", "import os; print(os.getpid())"],
+                          capture_output=True, text=True, check=True)  # fmt: skip
+    script = (
+        "import time\n"
+        "from fokd_pyg.data.dataset import _exit_with_parent\n"
+        f"_exit_with_parent({int(gone.stdout)}, interval=0.05)\n"
+        "time.sleep(30)\n"
+    )
+    start = time.perf_counter()
+    result = subprocess.run([sys.executable, "-c", script], timeout=60)
+    assert result.returncode == 3 and time.perf_counter() - start < 25
