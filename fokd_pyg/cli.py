@@ -186,6 +186,24 @@ def _export(args: argparse.Namespace) -> int:
     return 0
 
 
+def _predict(args: argparse.Namespace) -> int:
+    from fokd_pyg.data.argoverse2 import Argoverse2
+    from fokd_pyg.data.av2_submission import write_submission
+    from fokd_pyg.training import load_trained
+    from fokd_pyg.training.setup import check_timing, open_scenes
+
+    if Path(args.out).suffix != ".parquet":
+        raise _user_error(f"predict: --out {args.out} must end in .parquet")
+    source = open_scenes(args.data, "--data")
+    if not isinstance(source, Argoverse2):
+        raise _user_error(f"predict: --data {args.data!r} is not an Argoverse 2 source (av2:DIR)")
+    model, config = load_trained(args.ckpt)
+    check_timing(model, source, args.ckpt, args.data)
+    out = write_submission(model, source, config, args.out, progress=not args.quiet)
+    print(f"wrote {out} ({len(source)} scenarios)")
+    return 0
+
+
 def _run_flags(parser: argparse.ArgumentParser) -> None:
     from fokd_pyg.training.recipes import RECIPES
 
@@ -254,6 +272,16 @@ def _add_train(sub: argparse._SubParsersAction, common: argparse.ArgumentParser)
     exp.add_argument("ckpt", help="checkpoint (.pt, or .safetensors)")
     exp.add_argument("--out", required=True, type=Path, help="the .safetensors file to write")
     exp.set_defaults(func=_export)
+    pre = sub.add_parser(
+        "predict",
+        parents=[common],
+        help="an Argoverse 2 challenge submission (parquet) of a checkpoint's predictions",
+    )
+    pre.add_argument("--ckpt", required=True, help="checkpoint (.pt or .safetensors)")
+    pre.add_argument("--data", required=True, help="Argoverse 2 source, av2:DIR")
+    pre.add_argument("--out", required=True, type=Path, help="the .parquet file to write")
+    pre.add_argument("--quiet", action="store_true", help="no progress bar")
+    pre.set_defaults(func=_predict)
 
 
 def _positive_int(text: str) -> int:
