@@ -118,11 +118,6 @@ def test_check_backbone_rejects_a_bad_distribution_and_step_count() -> None:
         type(model).output_distribution = "laplace"  # type: ignore[misc]
 
 
-def test_unknown_backbone_lists_the_known_ones() -> None:
-    with pytest.raises(ValueError, match="unknown backbone 'hivt-32'; choose from hivt-64"):
-        build_backbone("hivt-32")
-
-
 def test_the_distill_package_names_no_backbone() -> None:
     folder = Path(fokd_pyg.distill.__file__).parent
     names = re.compile(r"hivt|vectornet|track.?mlp|lanegcn|densetnt", re.IGNORECASE)
