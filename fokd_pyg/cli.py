@@ -172,7 +172,9 @@ def _eval(args: argparse.Namespace) -> int:
         config.cache_dir = settings.get("cache_dir", TrainConfig.cache_dir)
         dataset = load_dataset(source, config, settings.get("limit"), progress, label="--data")
         loader = DataLoader(dataset, batch_size=batch_size)
-        metrics = evaluate(model, loader, k=args.k, device=device, progress=progress)
+        metrics = evaluate(
+            model, loader, k=args.k, device=device, progress=progress, agents=args.agents
+        )
         rows[f"{Path(ckpt).parent.name}/{Path(ckpt).name}"] = metrics
     print(json.dumps(rows, indent=1) if args.json else format_metrics(rows))
     return 0
@@ -263,6 +265,13 @@ def _add_train(sub: argparse._SubParsersAction, common: argparse.ArgumentParser)
     ev.add_argument("--k", type=_positive_int, default=6, help="modes scored (default: 6)")
     add_flags(ev, TrainConfig, names=("batch_size", "limit", "device", "cache_dir", "progress"))
     ev.add_argument("--json", action="store_true", help="print the metrics as JSON")
+    ev.add_argument(
+        "--agents",
+        default="focal",
+        choices=("focal", "scored"),  # fokd_pyg.evaluate.AGENTS
+        help="score the focal agents, or every scored agent (Argoverse 2's scored tracks "
+        "with their whole future observed) (default: focal)",
+    )
     ev.set_defaults(func=_eval)
     exp = sub.add_parser(
         "export",

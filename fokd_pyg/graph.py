@@ -12,7 +12,8 @@ Node types (``N`` agents, ``L`` lane segments, ``P`` proxies):
   for an agent missing at the current step or with fewer than two observed steps);
   ``bos_mask [N, T_obs]``; ``heading [N]`` angle of the last two observed points (0 with
   fewer than two); ``type [N]``; ``y [N, T_fut, 2]`` future position minus the current
-  one, scene frame, zero where masked; ``is_focal``/``is_av [N]``; ``focal_index [1]``;
+  one, scene frame, zero where masked; ``is_focal``/``is_av [N]``; ``is_scored [N]``
+  (the scene's scored agents, the focal one always); ``focal_index [1]``;
   ``track_index [N]`` index of the agent in the source scene.
 * ``lane`` (map; teacher only): ``position [L, 2]`` segment start, ``vector [L, 2]``,
   ``is_intersection``, ``turn_direction``, ``traffic_control``, ``lane_id [L]``.
@@ -196,6 +197,8 @@ def _agent_nodes(
     if scene.av is not None:
         is_av[int(np.searchsorted(keep, scene.av))] = True
     agent.is_av = torch.from_numpy(is_av)
+    scored = scene.scored[keep] if scene.scored is not None else np.zeros(n, bool)
+    agent.is_scored = torch.from_numpy(scored | is_focal)
     agent.focal_index = torch.tensor([focal], dtype=torch.long)
     agent.track_index = torch.from_numpy(keep.astype(np.int64))
 

@@ -91,6 +91,8 @@ class Scene:
         focal: Index of the scored (focal) agent; must be observed at ``num_obs - 1``.
         num_obs: Number of observed steps ``T_obs``; steps ``num_obs..T-1`` are future.
         av: Index of the autonomous vehicle, or None when the source has none.
+        scored: ``[N]`` bool, the agents a benchmark scores (Argoverse 2's scored and focal
+            tracks); None: the focal agent alone.
         lane_start: ``[L, 2]`` float start point of every lane centreline segment.
         lane_vector: ``[L, 2]`` float segment vector (end minus start), never zero.
         lane_id: ``[L]`` int64 id of the lane a segment belongs to (segments of a
@@ -112,6 +114,7 @@ class Scene:
     focal: int
     num_obs: int
     av: int | None = None
+    scored: np.ndarray | None = None
     lane_start: np.ndarray = field(default_factory=lambda: np.zeros((0, 2), np.float32))
     lane_vector: np.ndarray = field(default_factory=lambda: np.zeros((0, 2), np.float32))
     lane_id: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int64))
@@ -216,6 +219,11 @@ class Scene:
             raise self.error("agent_type", f"codes must be in [0, {len(AgentType) - 1}]")
         self._validate_agent_index("focal", self.focal, required=True)
         self._validate_agent_index("av", self.av, required=False)
+        if self.scored is not None:
+            if not isinstance(self.scored, np.ndarray) or self.scored.shape != (n,):
+                raise self.error("scored", f"expected [{n}], got {_shape(self.scored)}")
+            if self.scored.dtype != bool:
+                raise self.error("scored", f"expected bool, got {self.scored.dtype}")
         if not np.isfinite(self.dt) or self.dt <= 0:
             raise self.error("dt", f"must be positive, got {self.dt}")
 

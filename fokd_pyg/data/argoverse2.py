@@ -96,6 +96,10 @@ def _require_av2() -> None:
         ) from exc
 
 
+#: av2 ``TrackCategory`` codes of the tracks the benchmark scores (scored, focal).
+SCORED_CATEGORIES = (2, 3)
+
+
 @dataclass
 class Av2Scenario:
     """A loaded scenario: the scene plus what :class:`Scene` has no field for.
@@ -314,6 +318,7 @@ def load_scenario(
 
     scene = Scene(
         scene_id=sid,
+        scored=np.isin(category, SCORED_CATEGORIES),
         num_obs=num_obs,
         dt=0.1,
         city=str(scenario.city_name),

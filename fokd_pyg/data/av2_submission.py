@@ -18,13 +18,11 @@ import numpy as np
 from torch import nn
 from tqdm.auto import tqdm
 
+from fokd_pyg.data.argoverse2 import SCORED_CATEGORIES
 from fokd_pyg.files import atomic_write
 from fokd_pyg.predict import agent_predictions
 
 __all__ = ["SCORED_CATEGORIES", "submission_predictions", "write_submission"]
-
-#: av2 ``TrackCategory`` codes of the tracks the challenge scores (scored, focal).
-SCORED_CATEGORIES = (2, 3)
 
 
 def submission_predictions(

@@ -36,6 +36,8 @@ def save_scene(path: str | os.PathLike[str], scene: Scene) -> Path:
     arrays: dict[str, np.ndarray] = {name: getattr(scene, name) for name in _ARRAYS}
     for rel, edges in scene.lane_edges.items():
         arrays[f"lane_edges_{rel}"] = edges
+    if scene.scored is not None:
+        arrays["scored"] = scene.scored
     arrays["meta_int"] = np.array(
         [scene.focal, -1 if scene.av is None else scene.av, scene.num_obs], np.int64
     )
@@ -67,6 +69,7 @@ def load_scene(path: str | os.PathLike[str]) -> Scene:
         dt=float(d["meta_dt"]),
         city=str(d["meta_str"][1]),
         lane_edges=edges,
+        scored=d["scored"] if "scored" in d else None,
         source=str(path),
         **{name: d[name] for name in _ARRAYS},
     )

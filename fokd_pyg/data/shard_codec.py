@@ -20,7 +20,7 @@ from fokd_pyg.graph import SceneGraph
 __all__ = ["SCHEMA_VERSION", "SHARD_FORMAT", "DecodedShard", "decode_shard", "encode_shard"]
 
 #: Bump whenever the graph schema or the shard format changes: old caches are not read.
-SCHEMA_VERSION = 2
+SCHEMA_VERSION = 3
 SHARD_FORMAT = "fokd_pyg.scene_graph_shard"
 _INT32 = torch.iinfo(torch.int32)
 StoreKey = str | tuple[str, str, str] | None  # node type, edge type, or None (global)

@@ -3,6 +3,7 @@ av2's own ChallengeSubmission reads back, with every scored track in the city fr
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
 import numpy as np
@@ -13,7 +14,9 @@ from fokd_pyg.cli import main
 pytest.importorskip("av2")
 
 
-def test_predict_writes_a_challenge_submission(shared_data: Path, tmp_path: Path) -> None:
+def test_predict_writes_a_challenge_submission(
+    shared_data: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
     from av2.datasets.motion_forecasting.eval.submission import ChallengeSubmission
 
     from fokd_pyg.data.argoverse2 import Argoverse2
@@ -42,6 +45,19 @@ def test_predict_writes_a_challenge_submission(shared_data: Path, tmp_path: Path
     assert focal.shape == (6, 60, 2)
     now = scene.positions[scene.focal, scene.num_obs - 1]  # city frame
     assert np.linalg.norm(focal[:, 0] - now, axis=-1).max() < 20.0  # first step near it
+    # the scene marks its scored tracks, and eval scores them all with --agents scored
+    assert scene.scored is not None and scene.scored.sum() == len(scored) >= 1
+    assert scene.scored[scene.focal]
+    ckpt = str(tmp_path / "run" / "last.pt")
+    rows = {}
+    for agents in ("focal", "scored"):
+        capsys.readouterr()
+        argv = ["eval", "--ckpt", ckpt, "--data", data, "--json", "--agents", agents]
+        assert main([*argv, "--quiet", "--cache-dir", str(tmp_path / "cache")]) == 0
+        rows[agents] = next(iter(json.loads(capsys.readouterr().out).values()))
+    assert all(np.isfinite(v) for v in rows["scored"].values())
+    if scene.scored.sum() > 1:  # more agents scored than the focal one: other numbers
+        assert rows["scored"] != rows["focal"]
     bad = main(["predict", "--ckpt", str(tmp_path / "run" / "last.pt"), "--data",
                 "synthetic:scenes=2", "--out", str(out)])  # fmt: skip
     assert bad == 2

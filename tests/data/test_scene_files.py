@@ -51,3 +51,25 @@ def test_write_scenes_and_folder_source(tmp_path: Path) -> None:
     assert SceneFiles(tmp_path / "out").cache_key() != key
     with pytest.raises(FileNotFoundError, match="no \\*.npz"):
         SceneFiles(tmp_path)
+
+
+def test_scored_agents_round_trip_and_reach_the_graph(tmp_path: Path) -> None:
+    import numpy as np
+
+    from fokd_pyg.data.registry import open_source
+    from fokd_pyg.data.scene_files import load_scene, save_scene
+    from fokd_pyg.graph import build_graph
+
+    scene = open_source("synthetic:scenes=1,seed=2")[0]
+    assert load_scene(save_scene(tmp_path / "a.npz", scene)).scored is None
+    scored = np.zeros(scene.num_agents, bool)
+    scored[[scene.focal, (scene.focal + 1) % scene.num_agents]] = True
+    scene.scored = scored
+    back = load_scene(save_scene(tmp_path / "b.npz", scene.validate()))
+    assert back.scored is not None and back.scored.tolist() == scored.tolist()
+    graph = build_graph(back)
+    kept = graph["agent"].track_index.numpy()
+    assert graph["agent"].is_scored.numpy().tolist() == scored[kept].tolist()
+    scene.scored = scored.astype(np.int64)
+    with pytest.raises(Exception, match="'scored': expected bool"):
+        scene.validate()
