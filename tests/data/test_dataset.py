@@ -2,11 +2,13 @@
 
 from __future__ import annotations
 
+import functools
 import json
 import pickle
 import threading
 import time
 import warnings
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -18,35 +20,13 @@ from torch_geometric.loader import DataLoader
 import fokd_pyg.data.dataset as dataset_module
 from fokd_pyg.data.dataset import SceneGraphDataset
 from fokd_pyg.data.scene_files import SceneFiles, save_scene
-from fokd_pyg.data.shard_codec import decode_shard, encode_shard
 from fokd_pyg.graph import SceneGraph, build_graph
 from fokd_pyg.scene import Scene, SceneError
 
-
-def random_scene(seed: int, t_obs: int = 4, t_fut: int = 3) -> Scene:
-    """A valid scene with 2-5 agents within ~15 m and 0-6 lane segments; odd seeds get
-    lane-graph edges, so graphs differ in which edge types they have."""
-    rng = np.random.default_rng(seed)
-    n, t, lanes = int(rng.integers(2, 6)), t_obs + t_fut, int(rng.integers(0, 7))
-    valid = rng.random((n, t)) > 0.2
-    valid[0] = True
-    edges = {"successor": np.array([[0], [1]])} if lanes > 1 and seed % 2 else {}
-    return Scene(
-        scene_id=f"rand-{seed}",
-        positions=(rng.normal(size=(n, t, 2)) * 5).astype(np.float32),
-        valid=valid,
-        agent_type=rng.integers(0, 3, n),
-        focal=0,
-        num_obs=t_obs,
-        av=None if seed % 3 else 0,
-        lane_start=(rng.normal(size=(lanes, 2)) * 5).astype(np.float32),
-        lane_vector=np.ones((lanes, 2), np.float32),
-        lane_id=np.arange(lanes),
-        is_intersection=rng.random(lanes) > 0.5,
-        turn_direction=rng.integers(0, 3, lanes),
-        traffic_control=np.zeros(lanes, bool),
-        lane_edges=edges,
-    )
+#: The fixtures' types: ``assert_same_graph``, ``random_source`` and ``scene_files``.
+SameGraph = Callable[[SceneGraph, SceneGraph], None]
+MakeSource = Callable[..., "RandomSource"]
+MakeFiles = Callable[[Path, int], SceneFiles]
 
 
 class RandomSource:
@@ -54,8 +34,14 @@ class RandomSource:
     at one index and can be slow."""
 
     def __init__(
-        self, size: int, seed: int = 0, fail_at: int | None = None, delay: float = 0.0
+        self,
+        make: Callable[[int], Scene],
+        size: int,
+        seed: int = 0,
+        fail_at: int | None = None,
+        delay: float = 0.0,
     ) -> None:
+        self.make = make
         self.size, self.seed, self.fail_at, self.delay = size, seed, fail_at, delay
         self.name = "random test/source"
         self.reads = 0
@@ -68,24 +54,10 @@ class RandomSource:
         time.sleep(self.delay)
         if index == self.fail_at:
             raise OSError("disk on fire")
-        return random_scene(self.seed * 100_000 + index)
+        return self.make(self.seed * 100_000 + index)
 
     def cache_key(self) -> dict[str, Any]:
         return {"source": "random", "size": self.size, "seed": self.seed}
-
-
-def assert_same_graph(got: SceneGraph, want: SceneGraph) -> None:
-    got_d, want_d = got.to_dict(), want.to_dict()
-    assert type(got) is SceneGraph
-    assert got_d.keys() == want_d.keys()
-    for store, attrs in want_d.items():
-        assert got_d[store].keys() == attrs.keys(), store
-        for attr, value in attrs.items():
-            if isinstance(value, torch.Tensor):
-                assert got_d[store][attr].dtype == value.dtype, (store, attr)
-                assert torch.equal(got_d[store][attr], value), (store, attr)
-            else:
-                assert got_d[store][attr] == value, (store, attr)
 
 
 def open_ds(source: Any, root: Path, **kwargs: Any) -> SceneGraphDataset:
@@ -93,11 +65,25 @@ def open_ds(source: Any, root: Path, **kwargs: Any) -> SceneGraphDataset:
     return SceneGraphDataset(source, root, **kwargs)
 
 
-def scene_files(folder: Path, count: int) -> SceneFiles:
+def _scene_files(folder: Path, count: int, make: Callable[[int], Scene]) -> SceneFiles:
     """A :class:`SceneFiles` source (picklable, so spawned workers can use it)."""
     for i in range(count):
-        save_scene(folder / f"scene-{i:03d}.npz", random_scene(i))
+        save_scene(folder / f"scene-{i:03d}.npz", make(i))
     return SceneFiles(folder)
+
+
+@pytest.fixture
+def random_source(random_scene: Callable[..., Scene]) -> MakeSource:
+    """``random_source(size, seed=0, fail_at=None, delay=0.0)``: a :class:`RandomSource`
+    of ``random_scene`` scenes."""
+    return functools.partial(RandomSource, random_scene)
+
+
+@pytest.fixture
+def scene_files(random_scene: Callable[..., Scene]) -> MakeFiles:
+    """``scene_files(folder, count)``: ``random_scene(0 .. count - 1)`` saved in ``folder``
+    as a :class:`SceneFiles` source (picklable, so spawned workers can use it)."""
+    return functools.partial(_scene_files, make=random_scene)
 
 
 def cache_dirs(root: Path) -> list[Path]:
@@ -105,7 +91,12 @@ def cache_dirs(root: Path) -> list[Path]:
 
 
 @pytest.mark.parametrize("workers", [0, 2])
-def test_graphs_equal_build_graph(tmp_path: Path, workers: int) -> None:
+def test_graphs_equal_build_graph(
+    tmp_path: Path,
+    workers: int,
+    scene_files: MakeFiles,
+    assert_same_graph: SameGraph,
+) -> None:
     source = scene_files(tmp_path / "scenes", 13)
     ds = open_ds(
         source, tmp_path / "c", workers=workers, shard_size=4, graph_kwargs={"radius": 8.0}
@@ -117,7 +108,7 @@ def test_graphs_equal_build_graph(tmp_path: Path, workers: int) -> None:
     assert_same_graph(ds[-1], build_graph(source[12], radius=8.0))
 
 
-def test_parallel_build_writes_identical_shards(tmp_path: Path) -> None:
+def test_parallel_build_writes_identical_shards(tmp_path: Path, scene_files: MakeFiles) -> None:
     source = scene_files(tmp_path / "scenes", 10)
     one = open_ds(source, tmp_path / "a", workers=0, shard_size=4)
     two = open_ds(source, tmp_path / "b", workers=2, shard_size=4)
@@ -126,8 +117,8 @@ def test_parallel_build_writes_identical_shards(tmp_path: Path) -> None:
         assert a.read_bytes() == (two.cache_dir / a.name).read_bytes()
 
 
-def test_concurrent_opens_build_once(tmp_path: Path) -> None:
-    source = RandomSource(12, delay=0.02)  # slow enough for the opens to overlap
+def test_concurrent_opens_build_once(tmp_path: Path, random_source: MakeSource) -> None:
+    source = random_source(12, delay=0.02)  # slow enough for the opens to overlap
     threads = [
         threading.Thread(target=open_ds, args=(source, tmp_path), kwargs={"shard_size": 4})
         for _ in range(2)
@@ -139,8 +130,12 @@ def test_concurrent_opens_build_once(tmp_path: Path) -> None:
     assert source.reads == 12  # the second open waited for the first and read its cache
 
 
-def test_memory_mapped_open_reads_the_same_graphs(tmp_path: Path) -> None:
-    source = RandomSource(9)
+def test_memory_mapped_open_reads_the_same_graphs(
+    tmp_path: Path,
+    random_source: MakeSource,
+    assert_same_graph: SameGraph,
+) -> None:
+    source = random_source(9)
     open_ds(source, tmp_path, shard_size=4)
     mapped = open_ds(source, tmp_path, shard_size=4, mmap=True)
     for i in range(9):
@@ -154,9 +149,12 @@ def test_memory_mapped_open_reads_the_same_graphs(tmp_path: Path) -> None:
 
 
 def test_a_cache_larger_than_the_threshold_is_mapped_by_default(
-    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+    tmp_path: Path,
+    monkeypatch: pytest.MonkeyPatch,
+    random_source: MakeSource,
+    assert_same_graph: SameGraph,
 ) -> None:
-    source = RandomSource(6)
+    source = random_source(6)
     built = open_ds(source, tmp_path, shard_size=4)  # fresh build, default threshold
     assert not built.mapped
     monkeypatch.setenv("FOKD_MMAP_BYTES", "1")  # every cache is "large"
@@ -168,9 +166,13 @@ def test_a_cache_larger_than_the_threshold_is_mapped_by_default(
     assert open_ds(source, tmp_path, shard_size=4, mmap=True).mapped
 
 
-def test_cache_hit_reads_no_scene(tmp_path: Path) -> None:
-    open_ds(RandomSource(10), tmp_path, shard_size=4)
-    source = RandomSource(10)
+def test_cache_hit_reads_no_scene(
+    tmp_path: Path,
+    random_source: MakeSource,
+    assert_same_graph: SameGraph,
+) -> None:
+    open_ds(random_source(10), tmp_path, shard_size=4)
+    source = random_source(10)
     with warnings.catch_warnings():
         warnings.simplefilter("error")
         ds = open_ds(source, tmp_path, shard_size=4)
@@ -179,26 +181,26 @@ def test_cache_hit_reads_no_scene(tmp_path: Path) -> None:
 
 
 def test_cache_key_covers_source_params_and_schema(
-    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, random_source: MakeSource
 ) -> None:
-    base = open_ds(RandomSource(3), tmp_path).cache_dir
+    base = open_ds(random_source(3), tmp_path).cache_dir
     assert base.parent == tmp_path and base.name.startswith("random_test_source-")
     # defaults are part of the key, so spelling one out changes nothing
-    assert open_ds(RandomSource(3), tmp_path, graph_kwargs={"radius": 50.0}).cache_dir == base
+    assert open_ds(random_source(3), tmp_path, graph_kwargs={"radius": 50.0}).cache_dir == base
     others = {
-        open_ds(RandomSource(3), tmp_path, graph_kwargs={"radius": 20.0}).cache_dir,
-        open_ds(RandomSource(3, seed=1), tmp_path).cache_dir,
+        open_ds(random_source(3), tmp_path, graph_kwargs={"radius": 20.0}).cache_dir,
+        open_ds(random_source(3, seed=1), tmp_path).cache_dir,
     }
     monkeypatch.setattr(dataset_module, "SCHEMA_VERSION", 999)
-    others.add(open_ds(RandomSource(3), tmp_path).cache_dir)
+    others.add(open_ds(random_source(3), tmp_path).cache_dir)
     assert len(others) == 3 and base not in others
 
 
-def test_bad_graph_kwargs_raise(tmp_path: Path) -> None:
+def test_bad_graph_kwargs_raise(tmp_path: Path, random_source: MakeSource) -> None:
     with pytest.raises(ValueError, match="graph_kwargs.*radius_m"):
-        open_ds(RandomSource(2), tmp_path, graph_kwargs={"radius_m": 3.0})
+        open_ds(random_source(2), tmp_path, graph_kwargs={"radius_m": 3.0})
     with pytest.raises(ValueError, match="workers"):
-        open_ds(RandomSource(2), tmp_path, workers=-1)
+        open_ds(random_source(2), tmp_path, workers=-1)
 
 
 def corrupt_truncate(path: Path) -> None:
@@ -212,12 +214,17 @@ def corrupt_flip(path: Path) -> None:
 
 
 @pytest.mark.parametrize("damage", [corrupt_truncate, corrupt_flip, Path.unlink])
-def test_corrupt_shard_is_rebuilt_with_warning(tmp_path: Path, damage: Any) -> None:
-    first = open_ds(RandomSource(9), tmp_path, shard_size=4)
+def test_corrupt_shard_is_rebuilt_with_warning(
+    tmp_path: Path,
+    damage: Any,
+    random_source: MakeSource,
+    assert_same_graph: SameGraph,
+) -> None:
+    first = open_ds(random_source(9), tmp_path, shard_size=4)
     shard = first.cache_dir / "shard-00001.pt"
     good = shard.read_bytes()
     damage(shard)
-    source = RandomSource(9)
+    source = random_source(9)
     with pytest.warns(UserWarning, match=r"corrupt cache shard .*shard-00001\.pt"):
         ds = open_ds(source, tmp_path, shard_size=4)
     assert source.reads == 4  # only the damaged shard's scenes
@@ -226,26 +233,28 @@ def test_corrupt_shard_is_rebuilt_with_warning(tmp_path: Path, damage: Any) -> N
         assert_same_graph(ds[i], build_graph(source[i]))
     with warnings.catch_warnings():
         warnings.simplefilter("error")
-        open_ds(RandomSource(9), tmp_path, shard_size=4)  # repaired manifest: clean open
+        open_ds(random_source(9), tmp_path, shard_size=4)  # repaired manifest: clean open
 
 
-def test_corrupt_or_stale_manifest_rebuilds_all(tmp_path: Path) -> None:
-    cache = open_ds(RandomSource(6), tmp_path, shard_size=4).cache_dir
+def test_corrupt_or_stale_manifest_rebuilds_all(tmp_path: Path, random_source: MakeSource) -> None:
+    cache = open_ds(random_source(6), tmp_path, shard_size=4).cache_dir
     manifest = cache / "manifest.json"
     manifest.write_text("{not json")
     with pytest.warns(UserWarning, match=r"unreadable cache manifest .*manifest\.json"):
-        open_ds(source := RandomSource(6), tmp_path, shard_size=4)
+        open_ds(source := random_source(6), tmp_path, shard_size=4)
     assert source.reads == 6
     content = json.loads(manifest.read_text())
     content["key"]["graph"]["radius"] = 1.0
     manifest.write_text(json.dumps(content))
     with pytest.warns(UserWarning, match=r"stale cache manifest .*manifest\.json"):
-        ds = open_ds(source := RandomSource(6), tmp_path, shard_size=4)
+        ds = open_ds(source := random_source(6), tmp_path, shard_size=4)
     assert source.reads == 6 and json.loads(manifest.read_text())["key"] == ds.key
 
 
 @pytest.mark.parametrize("workers", [0, 2])
-def test_unreadable_scene_names_file_and_leaves_nothing(tmp_path: Path, workers: int) -> None:
+def test_unreadable_scene_names_file_and_leaves_nothing(
+    tmp_path: Path, workers: int, scene_files: MakeFiles
+) -> None:
     source = scene_files(tmp_path / "scenes", 12)
     bad = tmp_path / "scenes" / "scene-009.npz"
     bad.write_bytes(b"this is not a zip file")
@@ -255,19 +264,25 @@ def test_unreadable_scene_names_file_and_leaves_nothing(tmp_path: Path, workers:
     assert cache_dirs(tmp_path / "cache") == []
 
 
-def test_failure_while_repairing_removes_the_partial_work(tmp_path: Path) -> None:
-    cache = open_ds(RandomSource(8), tmp_path, shard_size=4).cache_dir
+def test_failure_while_repairing_removes_the_partial_work(
+    tmp_path: Path, random_source: MakeSource
+) -> None:
+    cache = open_ds(random_source(8), tmp_path, shard_size=4).cache_dir
     corrupt_flip(cache / "shard-00000.pt")
     with pytest.warns(UserWarning), pytest.raises(RuntimeError, match=r"index 2.*disk on fire"):
-        open_ds(RandomSource(8, fail_at=2), tmp_path, shard_size=4)
+        open_ds(random_source(8, fail_at=2), tmp_path, shard_size=4)
     assert sorted(p.name for p in cache.iterdir()) == ["manifest.json", "shard-00001.pt"]
     with pytest.warns(UserWarning, match="shard-00000"):
-        assert len(open_ds(RandomSource(8), tmp_path, shard_size=4)) == 8
+        assert len(open_ds(random_source(8), tmp_path, shard_size=4)) == 8
 
 
-def test_other_errors_name_the_scene_index(tmp_path: Path) -> None:
+def test_other_errors_name_the_scene_index(
+    tmp_path: Path,
+    random_source: MakeSource,
+    scene_files: MakeFiles,
+) -> None:
     with pytest.raises(RuntimeError, match=r"random test/source: scene index 5: .*disk on fire"):
-        open_ds(RandomSource(8, fail_at=5), tmp_path / "r", shard_size=2)
+        open_ds(random_source(8, fail_at=5), tmp_path / "r", shard_size=2)
     source = scene_files(tmp_path / "scenes", 6)
     with pytest.raises(
         RuntimeError, match=r"index (\d+): scene 'rand-\1' .*scene-00\1.npz.*radius"
@@ -276,22 +291,26 @@ def test_other_errors_name_the_scene_index(tmp_path: Path) -> None:
     assert cache_dirs(tmp_path / "r") == [] and cache_dirs(tmp_path / "c") == []
 
 
-def test_dataset_pickles_for_spawned_loader_workers(tmp_path: Path) -> None:
-    ds = open_ds(RandomSource(5), tmp_path, shard_size=2)
+def test_dataset_pickles_for_spawned_loader_workers(
+    tmp_path: Path,
+    random_source: MakeSource,
+    assert_same_graph: SameGraph,
+) -> None:
+    ds = open_ds(random_source(5), tmp_path, shard_size=2)
     copy = pickle.loads(pickle.dumps(ds))
     assert len(copy) == 5
     assert_same_graph(copy[4], ds[4])
 
 
-def test_items_are_fresh_copies(tmp_path: Path) -> None:
-    ds = open_ds(RandomSource(4), tmp_path)
+def test_items_are_fresh_copies(tmp_path: Path, random_source: MakeSource) -> None:
+    ds = open_ds(random_source(4), tmp_path)
     want = ds[1]["agent"].y.clone()
     ds[1]["agent"].y.mul_(0).add_(7)
     assert torch.equal(ds[1]["agent"].y, want)
 
 
-def test_pyg_loader_transform_and_subsets(tmp_path: Path) -> None:
-    source = RandomSource(7)
+def test_pyg_loader_transform_and_subsets(tmp_path: Path, random_source: MakeSource) -> None:
+    source = random_source(7)
 
     def tag(graph: SceneGraph) -> SceneGraph:
         graph.tagged = torch.ones(1)
@@ -305,29 +324,6 @@ def test_pyg_loader_transform_and_subsets(tmp_path: Path) -> None:
     offsets = torch.tensor([0, *np.cumsum(counts)[:-1]])
     assert torch.equal(batch["agent"].focal_index, offsets)  # focal is agent 0 of each
     assert torch.equal(batch["agent"].is_focal.nonzero().flatten(), offsets)
-
-
-def test_shard_codec_keeps_ragged_shapes_and_missing_attrs() -> None:
-    graphs = [build_graph(random_scene(1)), build_graph(random_scene(2, t_obs=6, t_fut=5))]
-    graphs[1].extra = torch.arange(3)  # only in the second graph
-    for graph, value in zip(graphs, (2**40, -5), strict=True):
-        graph["agent"].big = torch.tensor([value])  # too wide for the int32 storage
-    shard = encode_shard(graphs)
-    decoded = decode_shard(torch.load(_roundtrip(shard), weights_only=True))
-    assert len(decoded) == 2
-    for i, graph in enumerate(graphs):
-        assert_same_graph(decoded[i], graph)
-    with pytest.raises(ValueError, match="my.pt: not a scene-graph shard"):
-        decode_shard({"format": "other"}, "my.pt")
-
-
-def _roundtrip(obj: Any) -> Any:
-    import io
-
-    buffer = io.BytesIO()
-    torch.save(obj, buffer)
-    buffer.seek(0)
-    return buffer
 
 
 class FirstScenes:
@@ -346,7 +342,9 @@ class FirstScenes:
         return {"first": self.size, "of": self.source.cache_key()}
 
 
-def test_argoverse1_mini_scenes_round_trip(shared_data: Path, tmp_path: Path) -> None:
+def test_argoverse1_mini_scenes_round_trip(
+    shared_data: Path, tmp_path: Path, assert_same_graph: SameGraph
+) -> None:
     from fokd_pyg.data.argoverse1 import Argoverse1Mini
 
     source = FirstScenes(Argoverse1Mini(str(shared_data / "argoverse1_mini" / "val.npz")), 12)
@@ -357,13 +355,16 @@ def test_argoverse1_mini_scenes_round_trip(shared_data: Path, tmp_path: Path) ->
 
 
 def test_a_complete_cache_reads_on_a_read_only_file_system(
-    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+    tmp_path: Path,
+    monkeypatch: pytest.MonkeyPatch,
+    random_source: MakeSource,
+    assert_same_graph: SameGraph,
 ) -> None:
     import errno
 
     from fokd_pyg.files import OutputError
 
-    source = RandomSource(5)
+    source = random_source(5)
     open_ds(source, tmp_path, shard_size=4)
 
     def read_only(*args: Any, **kwargs: Any) -> Any:
@@ -373,7 +374,7 @@ def test_a_complete_cache_reads_on_a_read_only_file_system(
     ds = open_ds(source, tmp_path, shard_size=4)  # complete: read without the lock
     assert_same_graph(ds[4], build_graph(source[4]))
     with pytest.raises(OutputError, match="cannot lock the graph cache .*Read-only"):
-        open_ds(RandomSource(7), tmp_path / "other", shard_size=4)  # would need building
+        open_ds(random_source(7), tmp_path / "other", shard_size=4)  # would need building
 
 
 def test_a_build_worker_ends_when_its_run_is_gone(tmp_path: Path) -> None:

@@ -1,0 +1,75 @@
+"""Tests for fokd_pyg/data/source.py: where named datasets live (``$FOKD_DATA``), the
+source protocol, and the first-N-scenes source."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+from fokd_pyg.data.registry import open_source
+from fokd_pyg.data.source import FirstScenes, SceneSource, data_root
+
+
+def test_data_root_is_fokd_data_when_it_is_a_folder(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    monkeypatch.setenv("FOKD_DATA", str(tmp_path))
+    assert data_root() == tmp_path
+    monkeypatch.setenv("FOKD_DATA", str(tmp_path / "missing"))
+    assert data_root() is None
+    (tmp_path / "file").write_text("")
+    monkeypatch.setenv("FOKD_DATA", str(tmp_path / "file"))
+    assert data_root() is None
+    monkeypatch.setenv("FOKD_DATA", "")
+    assert data_root() is None
+    monkeypatch.delenv("FOKD_DATA")
+    assert data_root() is None  # no search of its own, whatever the working directory
+
+
+class _Listed:
+    """A source over a list of items, counting reads."""
+
+    def __init__(self, items: list[Any]) -> None:
+        self.items, self.name, self.reads = items, "listed", 0
+
+    def __len__(self) -> int:
+        return len(self.items)
+
+    def __getitem__(self, index: int) -> Any:
+        self.reads += 1
+        return self.items[index]
+
+    def cache_key(self) -> dict[str, Any]:
+        return {"source": "listed", "size": len(self.items)}
+
+
+def test_sources_satisfy_the_protocol() -> None:
+    assert isinstance(open_source("synthetic:scenes=2"), SceneSource)
+    assert isinstance(_Listed([]), SceneSource)
+    assert isinstance(FirstScenes(_Listed([1]), 1), SceneSource)
+    assert not isinstance([1, 2], SceneSource)  # no name, no cache_key
+
+
+def test_first_scenes_are_the_first_of_their_source() -> None:
+    inner = _Listed(list("abcdef"))
+    first = FirstScenes(inner, 4)
+    assert len(first) == 4 and first.name == "listed-first4"
+    assert [first[i] for i in range(4)] == list("abcd") and first[-1] == "d"
+    assert inner.reads == 5  # reads only what is asked for
+    assert first.cache_key() == {"source": "listed", "size": 6, "first": 4}
+    assert repr(first).startswith("FirstScenes(") and repr(first).endswith(", 4)")
+    with pytest.raises(IndexError, match="scene 4 out of range for 4 scenes"):
+        first[4]
+    with pytest.raises(IndexError, match="scene -5 out of range"):
+        first[-5]
+
+
+def test_first_scenes_of_a_smaller_source_are_all_of_them() -> None:
+    first = FirstScenes(_Listed(list("ab")), 10)
+    assert len(first) == 2 and first.name == "listed-first2"
+    assert first.cache_key()["first"] == 2  # the same scenes, the same key as a limit of 2
+    assert FirstScenes(_Listed(list("ab")), 2).cache_key() == first.cache_key()
+    with pytest.raises(ValueError, match="count must be >= 1, got 0"):
+        FirstScenes(_Listed(list("ab")), 0)
