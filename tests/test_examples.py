@@ -12,7 +12,7 @@ import pytest
 EXAMPLES = Path(__file__).resolve().parents[1] / "examples"
 
 
-@pytest.mark.parametrize("script", ["hivt.py", "vectornet.py"])
+@pytest.mark.parametrize("script", ["hivt.py", "vectornet.py", "lanegcn.py", "densetnt.py"])
 def test_example_trains_three_models_and_prints_the_table(script: str, tmp_path: Path) -> None:
     args = ["--data", "synthetic:scenes=6", "--val-data", "synthetic:scenes=4,seed=9",
             "--epochs", "1", "--out", str(tmp_path / "runs")]  # fmt: skip
