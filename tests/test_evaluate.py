@@ -11,7 +11,7 @@ import torch
 from torch import Tensor, nn
 from torch_geometric.data import HeteroData
 
-from fokd_pyg.evaluate import evaluate, focal_predictions, format_metrics
+from fokd_pyg.evaluate import evaluate, focal_predictions, format_metrics, scored_predictions
 
 
 def _batch(y: list, heading: list[float], focal: list[int]) -> HeteroData:
@@ -97,3 +97,22 @@ def test_the_metrics_table_aligns_models_and_columns() -> None:
         "fokd             " + "1.5000".rjust(16) + "0.2500".rjust(16),
         "a-long-model-name" + "10.0000".rjust(16) + "1.0000".rjust(16),
     ]
+
+
+def test_scored_agents_are_the_scored_ones_with_a_whole_future() -> None:
+    batches, model = _case()
+    first = batches[0]
+    # agent 1 (loc 100 m off) is scored too; agent 2 (a focal agent) loses its last step
+    first["agent"].is_scored = torch.tensor([True, True, True])
+    first["agent"].padding_mask[2, -1] = True
+    batches[1]["agent"].is_scored = torch.tensor([True])
+    pred, target, prob = scored_predictions(first, model.outputs[0])
+    assert pred.shape == (2, 2, 2, 2) and prob.shape == (2, 2)  # agents 0 and 1
+    # agent 1's future in its own frame (heading 9 rad): a rotation keeps the lengths
+    torch.testing.assert_close(target[1].norm(dim=-1), torch.tensor([50.0, 72.0]).sqrt())
+    metrics = evaluate(model, batches, k=2, agents="scored")
+    fde_1 = float(torch.linalg.vector_norm(torch.tensor([100.0, 100.0]) - target[1, -1]))
+    assert metrics["minFDE_2"] == pytest.approx((0.0 + fde_1 + 0.0) / 3)
+    assert metrics["MR_2"] == pytest.approx(1 / 3)
+    with pytest.raises(ValueError, match="agents must be one of"):
+        evaluate(model, batches, agents="all")
