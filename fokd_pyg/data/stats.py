@@ -33,8 +33,10 @@ from fokd_pyg.data.source import SceneSource
 from fokd_pyg.scene import Scene
 
 __all__ = [
+    "STAT_HELP",
     "format_stats",
     "has_lane_graph",
+    "plural",
     "proxy_coverage",
     "scene_stats",
     "trajectory_errors",
@@ -44,6 +46,26 @@ __all__ = [
 
 _TURN_DEG = 30.0
 _CHORD = 5
+
+#: One line per row of :func:`scene_stats` (the third column of :func:`format_stats`).
+STAT_HELP: dict[str, str] = {
+    "source": "data source",
+    "scenes": "scenes measured",
+    "agents_mean": "agents per scene, mean",
+    "agents_median": "agents per scene, median",
+    "lane_segments_mean": "lane segments per scene, mean",
+    "lane_segments_median": "lane segments per scene, median",
+    "partial_share": "share of agents not observed at every step",
+    "turning_share": "share of focal futures that turn or curve (> 30 deg)",
+    "cv_minADE_1": "constant velocity, focal agent: mean L2 over the future (m)",
+    "cv_minFDE_1": "constant velocity: L2 at the last future step (m)",
+    "cv_MR_1": "constant velocity: share with final error > 2 m",
+    "oracle_minADE_1": "map oracle (best lane route at current speed): ADE (m)",
+    "oracle_minFDE_1": "map oracle: final error (m); lower than cv = the map helps",
+    "oracle_MR_1": "map oracle: share with final error > 2 m",
+    "oracle_cv_fde_ratio": "oracle FDE / cv FDE on scenes with a lane graph",
+    "proxy_coverage": "share of the focal future within 2 m of others' observed tracks",
+}
 
 
 def trajectory_errors(
@@ -134,7 +156,9 @@ def scene_stats(
     if progress:
         from tqdm import tqdm
 
-        indices = tqdm(indices, desc=f"stats {getattr(source, 'name', 'source')}", unit="scene")
+        indices = tqdm(
+            indices, desc=f"stats {getattr(source, 'name', 'source')}", unit="scene", leave=False
+        )
     agents, lanes, partial, turning, coverage = [], [], [], [], []
     cv, oracle = [], []
     for i in indices:
@@ -190,8 +214,14 @@ def _metrics(prefix: str, errors: list[tuple[float, float]]) -> dict[str, float 
     }
 
 
-def format_stats(stats: dict[str, Any]) -> str:
-    """A two-column aligned table of ``stats`` (None printed as ``-``)."""
+def plural(count: int, noun: str) -> str:
+    """``"1 scene"``, ``"2 scenes"``: a count with its noun in the right number."""
+    return f"{count} {noun}" if count == 1 else f"{count} {noun}s"
+
+
+def format_stats(stats: dict[str, Any], explain: bool = True) -> str:
+    """An aligned table of ``stats``: name, value (None printed as ``-``) and, with
+    ``explain``, what the row measures (:data:`STAT_HELP`; see the module docstring)."""
     width = max(len(k) for k in stats)
     lines = []
     for key, value in stats.items():
@@ -201,5 +231,8 @@ def format_stats(stats: dict[str, Any]) -> str:
             text = f"{value:.3f}" if abs(value) < 1000 else f"{value:.1f}"
         else:
             text = str(value)
-        lines.append(f"{key:<{width}}  {text:>10}")
+        line = f"{key:<{width}}  {text:>10}"
+        if explain and key in STAT_HELP:
+            line += f"  {STAT_HELP[key]}"
+        lines.append(line)
     return "\n".join(lines)

@@ -7,8 +7,10 @@ import pytest
 
 from fokd_pyg.data.source import data_root
 from fokd_pyg.data.stats import (
+    STAT_HELP,
     format_stats,
     has_lane_graph,
+    plural,
     proxy_coverage,
     scene_stats,
     trajectory_errors,
@@ -94,11 +96,28 @@ def test_scene_stats_without_a_lane_graph() -> None:
     assert stats["turning_share"] == pytest.approx(0.5)
     assert stats["cv_minFDE_1"] > 0 and stats["cv_MR_1"] == pytest.approx(0.5)
     assert stats["oracle_minFDE_1"] is None and stats["oracle_cv_fde_ratio"] is None
-    table = format_stats(stats)
+    table = format_stats(stats, explain=False)
     assert "agents_mean" in table and "oracle_minFDE_1" in table
     assert table.splitlines()[0].split() == ["source", "hand"]
     row = next(line for line in table.splitlines() if line.startswith("oracle_minFDE_1"))
     assert row.split()[-1] == "-"
+    # with explanations every row says what it measures, after its value
+    explained = format_stats(stats).splitlines()
+    assert len(explained) == len(stats)
+    for line, (key, value) in zip(explained, stats.items(), strict=True):
+        name, text, *words = line.split()
+        assert name == key and words, line
+        assert " ".join(words) == STAT_HELP[key]
+        assert text == ("-" if value is None else text)
+    row = next(line for line in explained if line.startswith("oracle_minFDE_1"))
+    assert row.split()[1] == "-"
+
+
+def test_every_stat_is_explained_and_counts_are_pluralised() -> None:
+    a = _scene([_line((0, 0), (1, 0))])
+    assert set(scene_stats(_ListSource([a]), progress=False)) == set(STAT_HELP)
+    assert plural(1, "scene") == "1 scene"
+    assert plural(0, "scene") == "0 scenes" and plural(2, "epoch") == "2 epochs"
 
 
 def test_has_lane_graph_needs_links_between_lanes() -> None:

@@ -293,3 +293,22 @@ def test_pickles_small_and_rebuilds_towns(town: SyntheticTown) -> None:
     blob = pickle.dumps(town)
     assert len(blob) < 10_000, "road networks are rebuilt in worker processes, not copied"
     assert _same(pickle.loads(blob)[11], town[11])
+
+
+def _history_turns(scene) -> bool:
+    """Whether the focal agent's observed track already turns (> 20 degrees between its
+    first and last 0.5 s chords, both at least 1 m long)."""
+    p = scene.positions[scene.focal, : scene.num_obs].astype(np.float64)
+    first, last = p[5] - p[0], p[-1] - p[-6]
+    if min(np.linalg.norm(first), np.linalg.norm(last)) < 1.0:
+        return False
+    turn = np.arctan2(last[1], last[0]) - np.arctan2(first[1], first[0])
+    return abs(np.angle(np.exp(1j * turn))) > np.radians(20.0)
+
+
+def test_planned_agents_turn_only_after_the_current_step() -> None:
+    # every focal agent is the planned one, driving towards a junction
+    town = SyntheticTown(scenes=80, seed=3, junction_share=1.0, turn_bias=0.0)
+    scenes = [town[i] for i in range(len(town))]
+    assert np.mean([_history_turns(s) for s in scenes]) <= 0.05  # measured 0.0
+    assert np.mean([turns(s) for s in scenes]) >= 0.05  # the turn is in the future

@@ -79,8 +79,9 @@ def _plan_focal(
             brake = v * v / 4.0
             at = now + rng.uniform(-4.0, -1.5) - v / 2.0
         else:
-            # Reach the junction between 1.5 s before and 1 s after the current step.
-            at = now + rng.uniform(-1.5, 1.0) - (v - v_turn) / 2.0
+            # Reach the junction between the current step and 1.5 s after it: the
+            # history shows the approach only, the future the turn that the map reveals.
+            at = now + rng.uniform(0.0, 1.5) - (v - v_turn) / 2.0
         before = max(brake + 3.0, v * at + brake)
         chain = [lane, conn]
         start = town.lane_arcs[lane][-1] - before

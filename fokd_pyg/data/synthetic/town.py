@@ -6,8 +6,9 @@ are deterministic per parameters and independent of access order. It picks one o
 and then:
 
 1. plans an agent (with probability ``junction_share``) towards a junction, so that it
-   reaches it around the current step (earlier at an all-way stop, where it must
-   stop and wait), taking a turning branch with probability ``turn_bias``;
+   reaches it within 1.5 s after the current step (its history shows the approach,
+   not the turn), or, at an all-way stop, stops at the line 1.5 to 4 s before it and
+   waits; it takes a turning branch with probability ``turn_bias``;
 2. places traffic around it: vehicles on the lanes within 75 m (some change lanes),
    0-2 vehicles ahead on its own route, cyclists on outer lanes, pedestrians on the
    sidewalks and parked cars at the kerb;
@@ -35,7 +36,7 @@ from fokd_pyg.scene import Scene
 __all__ = ["GENERATOR_VERSION", "TIMINGS", "SyntheticTown"]
 
 #: Bumped whenever the generator's output changes (part of ``cache_key``).
-GENERATOR_VERSION = 1
+GENERATOR_VERSION = 2
 #: timing name -> (observed steps, future steps) at 10 Hz.
 TIMINGS: dict[str, tuple[int, int]] = {"av1": (20, 30), "av2": (50, 60)}
 
