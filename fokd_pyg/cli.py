@@ -62,11 +62,12 @@ def _data_synth(args: argparse.Namespace) -> int:
 
 def _data_stats(args: argparse.Namespace) -> int:
     from fokd_pyg.data.registry import open_source
-    from fokd_pyg.data.stats import format_stats, scene_stats
+    from fokd_pyg.data.stats import format_stats, plural, scene_stats
 
     source = open_source(args.source)
     stats = scene_stats(source, limit=args.limit, progress=not args.quiet)
-    print(f"{source.name}: {len(source)} scenes")
+    read = len(source) if args.limit is None else min(args.limit, len(source))
+    print(f"{source.name}: {plural(len(source), 'scene')}, statistics of the first {read}")
     print(format_stats(stats))
     return 0
 
@@ -336,6 +337,7 @@ def _demo(args: argparse.Namespace) -> int:
         epochs=args.epochs,
         backbone=args.backbone,
         lr=args.lr,
+        threads=args.threads,
     )
     return 0
 
@@ -409,7 +411,13 @@ def build_parser() -> argparse.ArgumentParser:
     demo.add_argument("--seed", type=_nonneg_int, default=0)
     demo.add_argument("--epochs", type=_positive_int, default=None, help="epochs per model")
     demo.add_argument("--backbone", default="track-mlp", help="e.g. track-mlp, hivt-64")
-    demo.add_argument("--lr", type=_positive_float, default=5e-4, help="peak learning rate")
+    demo.add_argument(
+        "--lr",
+        type=_positive_float,
+        default=None,
+        help="peak learning rate (default: the recipe's)",
+    )
+    demo.add_argument("--threads", type=_positive_int, default=None, help="torch CPU threads")
     demo.add_argument("--quick", action="store_true", help="a tiny version for smoke tests")
     demo.set_defaults(func=_demo)
     return parser

@@ -31,7 +31,8 @@ def submission_predictions(
     """``scenario id -> (probabilities [K], {track id: trajectories [K, 60, 2]})`` for every
     scenario of an :class:`~fokd_pyg.data.argoverse2.Argoverse2` source."""
     predictions = {}
-    for index in tqdm(range(len(source)), desc="predict", disable=not progress, unit="scene"):
+    bar = tqdm(range(len(source)), desc="predict", disable=not progress, unit="scene", leave=False)
+    for index in bar:
         scenario = source.scenario(index)
         scene = scenario.scene
         world, prob, track = agent_predictions(model, scene, config)

@@ -373,6 +373,7 @@ class SceneGraphDataset(Dataset):
             desc=f"building graphs of {self.source.name}",
             unit="scene",
             disable=not progress,
+            leave=False,
         )
         done: list[dict[str, Any]] = []
         try:

@@ -106,6 +106,9 @@ def write_scenes(source: Any, out: str | os.PathLike[str], progress: bool = True
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     paths = []
-    for i in tqdm(range(len(source)), desc="writing scenes", disable=not progress, unit="scene"):
+    bar = tqdm(
+        range(len(source)), desc="writing scenes", disable=not progress, unit="scene", leave=False
+    )
+    for i in bar:
         paths.append(save_scene(out / f"{i:06d}.npz", source[i]))
     return paths

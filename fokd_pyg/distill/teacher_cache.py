@@ -170,7 +170,8 @@ def build_teacher_cache(
     loader = DataLoader(dataset, batch_size=batch_size, shuffle=False)
     chunks: dict[str, list[Tensor]] = {}
     counts: list[Tensor] = []
-    for batch in tqdm(loader, desc="teacher cache", disable=not progress, unit="batch"):
+    bar = tqdm(loader, desc="teacher cache", disable=not progress, unit="batch", leave=False)
+    for batch in bar:
         batch = batch.to(device)
         records, out = _records(teacher, batch, taps)
         n = batch["agent"].num_nodes

@@ -208,7 +208,9 @@ def _train(
         start = time.perf_counter()
         sums: dict[str, float] = {}
         count = 0
-        bar = tqdm(loader, desc=f"epoch {epoch + 1}/{config.epochs}", disable=not progress)
+        bar = tqdm(
+            loader, desc=f"epoch {epoch + 1}/{config.epochs}", disable=not progress, leave=False
+        )
         for step, batch in enumerate(bar):
             batch = batch.to(ranks.device)
             losses = trained(batch, epoch)
