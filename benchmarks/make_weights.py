@@ -46,7 +46,7 @@ CC BY-NC-SA 4.0: the weights are for **non-commercial use only**, and works buil
 carry the same licence (see the Argoverse terms of use).
 
 `weights/manifest.json` holds the same facts in machine-readable form; a test evaluates
-every file on the validation data and checks the numbers below exactly.
+every file on the validation data and checks the numbers below (to 1e-6).
 """
 
 
@@ -84,18 +84,21 @@ def card(entries: dict[str, dict[str, Any]]) -> str:
             f"- exported at commit {entry['exported_at']} on {entry['date']}",
             f"- `{entry['val_data']}` (focal agents, K = 6): {metrics}",
             f"- SHA-256 `{entry['sha256']}` ({entry['bytes']:,} bytes)",
-            "",
         ]
+        if entry.get("note"):
+            lines.append(f"- note: {entry['note']}")
+        lines.append("")
     return "\n".join(lines)
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("runs", nargs="+", help="NAME=CHECKPOINT")
+    parser.add_argument("runs", nargs="*", help="NAME=CHECKPOINT")
     parser.add_argument("--val-data", default="av1-mini:val")
     parser.add_argument("--command", action="append", default=[], help="NAME=COMMAND")
     parser.add_argument("--role", action="append", default=[], help="NAME=ROLE")
     parser.add_argument("--trained-at", default=None, help="commit of the training code")
+    parser.add_argument("--note", action="append", default=[], help="NAME=TEXT on the card")
     parser.add_argument("--cache-dir", default=".cache/fokd")
     args = parser.parse_args()
     commands = dict(item.split("=", 1) for item in args.command)
@@ -127,6 +130,9 @@ def main() -> None:
             "metrics": evaluate_file(out, args.val_data, args.cache_dir),
         }
         print(name, entries[name]["metrics"])
+    for item in args.note:
+        name, text = item.split("=", 1)
+        entries[name]["note"] = text
     manifest_path.write_text(json.dumps(entries, indent=2, sort_keys=True) + "\n")
     (WEIGHTS / "README.md").write_text(card(entries))
     print(f"wrote {manifest_path} and {WEIGHTS / 'README.md'}")

@@ -38,4 +38,6 @@ def test_a_shipped_file_reproduces_its_card(name: str, shared_data: Path, tmp_pa
     assert config.input == entry["config"]["input"]
     config.cache_dir = str(tmp_path / "cache")
     loader = DataLoader(load_dataset(entry["val_data"], config, progress=False), batch_size=32)
-    assert evaluate(model, loader) == entry["metrics"]
+    # equal to the card's printed digits and far beyond (float sums may change in their last
+    # bits with the number of threads)
+    assert evaluate(model, loader) == pytest.approx(entry["metrics"], rel=0, abs=1e-6)
