@@ -10,6 +10,10 @@ spec                source
 ``scenes:DIR``      a folder written by ``fokd data synth`` (a bare folder works too)
 ==================  ==========================================================
 
+Any spec may end in a Python slice of its scenes, ``SPEC[START:STOP]``
+(:class:`~fokd_pyg.data.source.SceneRange`): ``av1-mini:train[:3052]`` and
+``av1-mini:train[3052:]`` split the training scenes into a training and a tuning part.
+
 :func:`check_source` checks a spec without opening it (kind, argument, parameter names,
 and whether its scenes have the lane nodes a map model reads: :data:`LANES`).
 """
@@ -18,12 +22,13 @@ from __future__ import annotations
 
 import importlib
 import inspect
+import re
 from pathlib import Path
 from typing import Any
 
-from fokd_pyg.data.source import SceneSource
+from fokd_pyg.data.source import SceneRange, SceneSource
 
-__all__ = ["LANES", "SOURCES", "check_source", "open_source", "parse_params"]
+__all__ = ["LANES", "SOURCES", "check_source", "open_source", "parse_params", "split_range"]
 
 #: spec kind -> (module, class); imported lazily so optional extras stay optional.
 SOURCES: dict[str, tuple[str, str]] = {
@@ -65,6 +70,19 @@ def parse_params(text: str) -> dict[str, Any]:
     return params
 
 
+_RANGE = re.compile(r"^(?P<spec>.+)\[(?P<start>-?\d*):(?P<stop>-?\d*)\]$")
+
+
+def split_range(spec: str) -> tuple[str, int | None, int | None] | None:
+    """``(spec, start, stop)`` of a spec ending in ``[START:STOP]`` (empty bounds are
+    None), or None when it has no such suffix."""
+    match = _RANGE.match(spec.strip())
+    if match is None:
+        return None
+    start, stop = match["start"], match["stop"]
+    return match["spec"], int(start) if start else None, int(stop) if stop else None
+
+
 def _kind_and_arg(spec: str) -> tuple[str, str]:
     kind, _, arg = spec.partition(":")
     if kind not in SOURCES:
@@ -93,6 +111,12 @@ def check_source(spec: str, needs_lanes: bool = False, label: str = "data") -> s
     """
     if not isinstance(spec, str) or not spec.strip():
         raise ValueError(f"{label}: empty data source spec")
+    ranged = split_range(spec)
+    if ranged is not None:
+        check_source(ranged[0], needs_lanes, label)
+        return spec
+    if "[" in spec and spec.rstrip().endswith("]"):
+        raise ValueError(f"{label} {spec!r}: a scene range is [START:STOP] with integers")
     kind, arg = _kind_and_arg(spec)
     if needs_lanes and LANES[kind] is False:
         raise ValueError(
@@ -117,6 +141,10 @@ def check_source(spec: str, needs_lanes: bool = False, label: str = "data") -> s
 def open_source(spec: str) -> SceneSource:
     """Open the scene source a spec names (see the module docstring)."""
     check_source(spec, label="source")
+    ranged = split_range(spec)
+    if ranged is not None:
+        inner, start, stop = ranged
+        return SceneRange(open_source(inner), start, stop)
     kind, arg = _kind_and_arg(spec)
     cls = _source_class(kind)
     if kind == "synthetic":

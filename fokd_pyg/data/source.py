@@ -8,7 +8,7 @@ from typing import Any, Protocol, runtime_checkable
 
 from fokd_pyg.scene import Scene
 
-__all__ = ["FirstScenes", "SceneSource", "data_root"]
+__all__ = ["FirstScenes", "SceneRange", "SceneSource", "data_root"]
 
 
 @runtime_checkable
@@ -67,3 +67,44 @@ class FirstScenes:
 
     def __repr__(self) -> str:
         return f"FirstScenes({self.source!r}, {self.count})"
+
+
+class SceneRange:
+    """Scenes ``start .. stop - 1`` of ``source`` (Python slice bounds: negative counts
+    from the end, out-of-range bounds are clipped), as a source of their own, e.g. a
+    tuning split carved out of the training scenes: ``av1-mini:train[:3052]`` to train
+    and ``av1-mini:train[3052:]`` to choose settings on.
+
+    Args:
+        source: Any :class:`SceneSource`.
+        start: First scene (None: 0).
+        stop: One past the last scene (None: the end).
+
+    Raises:
+        ValueError: when the range holds no scene.
+    """
+
+    def __init__(self, source: SceneSource, start: int | None, stop: int | None) -> None:
+        self.source = source
+        self.start, self.stop, _ = slice(start, stop).indices(len(source))
+        if self.stop <= self.start:
+            raise ValueError(
+                f"scenes [{'' if start is None else start}:{'' if stop is None else stop}] "
+                f"of {source.name} ({len(source)} scenes) are empty"
+            )
+        self.name = f"{source.name}-{self.start}to{self.stop}"
+
+    def __len__(self) -> int:
+        return self.stop - self.start
+
+    def __getitem__(self, index: int) -> Scene:
+        count = len(self)
+        if not -count <= index < count:
+            raise IndexError(f"scene {index} out of range for {count} scenes")
+        return self.source[self.start + index % count]
+
+    def cache_key(self) -> dict[str, Any]:
+        return {**self.source.cache_key(), "range": [self.start, self.stop]}
+
+    def __repr__(self) -> str:
+        return f"SceneRange({self.source!r}, {self.start}, {self.stop})"

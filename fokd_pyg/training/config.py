@@ -42,6 +42,10 @@ class TrainConfig:
     batch_size: int = option(32, "scenes per batch", "positive_int")
     lr: float = option(5e-4, "peak learning rate, cosine-annealed per epoch", "nonneg_float",
                        shown=FROM_RECIPE)  # fmt: skip
+    warmup_epochs: float = option(
+        0.0, "linear learning-rate warm-up from 0 over this many epochs (may be fractional)",
+        "nonneg_float",
+    )  # fmt: skip
     weight_decay: float = option(1e-4, "AdamW weight decay", "nonneg_float")
     num_modes: int = option(6, "predicted modes K", "positive_int")
     seed: int = option(0, "seed of every random generator", "nonneg_int")
@@ -77,7 +81,8 @@ class TrainConfig:
 
 #: Config fields that change what a run trains (others: paths, threads, logging).
 RUN_DEFINING_FIELDS = (
-    "backbone", "input", "data", "epochs", "batch_size", "lr", "weight_decay", "num_modes",
+    "backbone", "input", "data", "epochs", "batch_size", "lr", "warmup_epochs", "weight_decay",
+    "num_modes",
     "seed", "limit", "radius", "proxy_stride", "shuffle", "model_kwargs", "distill",
     "init_from",
 )  # fmt: skip

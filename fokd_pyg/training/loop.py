@@ -54,7 +54,7 @@ from fokd_pyg.training.config import TrainConfig, check_config
 from fokd_pyg.training.distributed import Ranks, ShardedEval, mean_logs
 from fokd_pyg.training.errors import NonFiniteLoss
 from fokd_pyg.training.objective import PredictionObjective, predictor_of
-from fokd_pyg.training.optim import build_optimizer, retarget_schedule
+from fokd_pyg.training.optim import apply_warmup, build_optimizer, retarget_schedule
 from fokd_pyg.training.run_log import write_logs
 from fokd_pyg.training.setup import (
     build_model,
@@ -202,6 +202,7 @@ def _train(
         val_loader = DataLoader(val_set, batch_size=config.batch_size, sampler=val_sampler)
     if ranks.main:
         out.mkdir(parents=True, exist_ok=True)
+    warmup_steps = round(config.warmup_epochs * len(loader))
     for epoch in range(start_epoch, config.epochs):
         sampler.set_epoch(epoch)
         trained.train()
@@ -211,7 +212,11 @@ def _train(
         bar = tqdm(
             loader, desc=f"epoch {epoch + 1}/{config.epochs}", disable=not progress, leave=False
         )
+        scheduled = [group["lr"] for group in optimizer.param_groups]
+        warming = epoch * len(loader) < warmup_steps
         for step, batch in enumerate(bar):
+            if warming:
+                apply_warmup(optimizer, scheduled, epoch * len(loader) + step, warmup_steps)
             batch = batch.to(ranks.device)
             losses = trained(batch, epoch)
             _check_finite(losses["loss"], batch, epoch, step, ranks, out, epoch)
@@ -222,7 +227,9 @@ def _train(
             for key, value in losses.items():
                 sums[key] = sums.get(key, 0.0) + float(value.detach())
             bar.set_postfix(loss=f"{sums['loss'] / count:.3f}")
-        lr = optimizer.param_groups[0]["lr"]
+        for group, lr in zip(optimizer.param_groups, scheduled, strict=True):
+            group["lr"] = lr
+        lr = scheduled[0]
         scheduler.step()
         record = {"epoch": epoch, "lr": lr, **mean_logs(sums, max(count, 1), ranks)}
         if val_loader is not None:

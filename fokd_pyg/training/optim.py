@@ -1,5 +1,6 @@
 """HiVT's optimiser: AdamW with weight decay on weights of Linear / Conv / attention /
-recurrent layers only, and cosine annealing stepped per epoch.
+recurrent layers only, and cosine annealing stepped per epoch; optionally a linear
+warm-up per optimiser step (:func:`apply_warmup`) on top of the cosine value.
 
 A run resumed with another number of epochs keeps its cosine schedule exact:
 :func:`retarget_schedule` re-anchors it at the resumed epoch, so that every later epoch
@@ -12,7 +13,7 @@ import math
 
 from torch import nn, optim
 
-__all__ = ["build_optimizer", "decay_groups", "retarget_schedule"]
+__all__ = ["apply_warmup", "build_optimizer", "decay_groups", "retarget_schedule"]
 
 _DECAY_MODULES = (
     nn.Linear,
@@ -72,3 +73,18 @@ def retarget_schedule(scheduler: optim.lr_scheduler.CosineAnnealingLR, epochs: i
     for group, base in zip(groups, scheduler.base_lrs):
         group["lr"] = scheduler.eta_min + (base - scheduler.eta_min) * weight
     scheduler._last_lr = [group["lr"] for group in groups]
+
+
+def apply_warmup(
+    optimizer: optim.Optimizer, scheduled: list[float], step: int, warmup_steps: int
+) -> None:
+    """Set each param group's learning rate for optimiser step ``step`` (0-based, counted
+    over the whole run) of a linear warm-up: ``scheduled * min(1, (step + 1) / warmup_steps)``.
+
+    ``scheduled`` holds the groups' learning rates of the epoch's cosine schedule; the
+    caller puts them back before ``scheduler.step()``, so the cosine schedule (which
+    updates from the current value) is the same with or without warm-up.
+    """
+    factor = 1.0 if warmup_steps <= 0 else min(1.0, (step + 1) / warmup_steps)
+    for group, lr in zip(optimizer.param_groups, scheduled, strict=True):
+        group["lr"] = lr * factor

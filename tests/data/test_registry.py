@@ -7,7 +7,7 @@ from pathlib import Path
 
 import pytest
 
-from fokd_pyg.data.registry import open_source, parse_params
+from fokd_pyg.data.registry import check_source, open_source, parse_params
 from fokd_pyg.data.scene_files import SceneFiles
 
 
@@ -50,3 +50,24 @@ def test_check_source_reads_nothing_and_names_what_is_wrong(tmp_path: Path) -> N
         check_source(f"av1-csv:{missing}", needs_lanes=True, label="val_data")
     with pytest.raises(ValueError, match="empty data source spec"):
         check_source("  ")
+
+
+def test_a_spec_may_end_in_a_scene_range() -> None:
+    from fokd_pyg.data.registry import split_range
+    from fokd_pyg.data.source import SceneRange
+
+    assert split_range("av1-mini:train[:3052]") == ("av1-mini:train", None, 3052)
+    assert split_range("synthetic:scenes=10[-3:]") == ("synthetic:scenes=10", -3, None)
+    assert split_range("synthetic") is None
+    whole = open_source("synthetic:scenes=10,seed=3")
+    tail = open_source("synthetic:scenes=10,seed=3[7:]")
+    assert isinstance(tail, SceneRange) and len(tail) == 3
+    assert tail[0].focal == whole[7].focal
+    assert (tail[0].positions == whole[7].positions).all()
+    assert check_source("synthetic:scenes=10[2:5]") == "synthetic:scenes=10[2:5]"
+    with pytest.raises(ValueError, match="a scene range is \\[START:STOP\\] with integers"):
+        check_source("synthetic[a:b]", label="--data")
+    with pytest.raises(ValueError, match="unknown parameter sed"):
+        check_source("synthetic:sed=1[:4]")  # the spec inside the range is checked too
+    with pytest.raises(ValueError, match="are empty"):
+        open_source("synthetic:scenes=10[8:2]")

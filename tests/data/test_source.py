@@ -1,5 +1,5 @@
 """Tests for fokd_pyg/data/source.py: where named datasets live (``$FOKD_DATA``), the
-source protocol, and the first-N-scenes source."""
+source protocol, the first-N-scenes source and the scene-range source."""
 
 from __future__ import annotations
 
@@ -9,7 +9,7 @@ from typing import Any
 import pytest
 
 from fokd_pyg.data.registry import open_source
-from fokd_pyg.data.source import FirstScenes, SceneSource, data_root
+from fokd_pyg.data.source import FirstScenes, SceneRange, SceneSource, data_root
 
 
 def test_data_root_is_fokd_data_when_it_is_a_folder(
@@ -73,3 +73,21 @@ def test_first_scenes_of_a_smaller_source_are_all_of_them() -> None:
     assert FirstScenes(_Listed(list("ab")), 2).cache_key() == first.cache_key()
     with pytest.raises(ValueError, match="count must be >= 1, got 0"):
         FirstScenes(_Listed(list("ab")), 0)
+
+
+def test_scene_range_is_a_python_slice_of_its_source() -> None:
+    inner = _Listed(list("abcdef"))
+    tail = SceneRange(inner, 4, None)
+    assert len(tail) == 2 and [tail[0], tail[1], tail[-1]] == ["e", "f", "f"]
+    assert tail.name == "listed-4to6" and isinstance(tail, SceneSource)
+    assert tail.cache_key() == {"source": "listed", "size": 6, "range": [4, 6]}
+    head = SceneRange(inner, None, -2)  # negative bounds count from the end
+    assert [head[i] for i in range(len(head))] == list("abcd")
+    assert SceneRange(inner, 2, 100).cache_key()["range"] == [2, 6]  # clipped
+    assert SceneRange(inner, 0, 3).cache_key() != SceneRange(inner, 3, 6).cache_key()
+    with pytest.raises(IndexError, match="scene 2 out of range for 2 scenes"):
+        tail[2]
+    with pytest.raises(ValueError, match=r"scenes \[5:2\] of listed \(6 scenes\) are empty"):
+        SceneRange(inner, 5, 2)
+    with pytest.raises(ValueError, match=r"scenes \[6:\] of listed"):
+        SceneRange(inner, 6, None)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import math
 import os
 import subprocess
 import sys
@@ -146,3 +147,26 @@ def test_two_process_ddp_equals_one_process(tmp_path: Path, scene_folder: SceneF
     assert two["record"]["train/loss"] == pytest.approx(one["record"]["train/loss"], rel=1e-5)
     for key in ("val/minADE_6", "val/minFDE_6", "val/MR_6"):
         assert two["record"][key] == pytest.approx(one["record"][key], rel=1e-4, abs=1e-5)
+
+
+def test_warmup_runs_the_first_steps_slower_and_keeps_the_cosine(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, scene_folder: SceneFolder
+) -> None:
+    data = scene_folder(tmp_path / "scenes", 16)  # 4 batches of 4: warm-up over 6 steps
+    rates: list[float] = []
+    real_step = torch.optim.AdamW.step
+
+    def recording_step(self, *args, **kwargs):  # type: ignore[no-untyped-def]
+        rates.append(self.param_groups[0]["lr"])
+        return real_step(self, *args, **kwargs)
+
+    monkeypatch.setattr(torch.optim.AdamW, "step", recording_step)
+    cfg = config(tmp_path, data, epochs=3, lr=4e-3, warmup_epochs=1.5, val_data=None)
+    train(cfg)
+    cosine = [4e-3 * (1 + math.cos(math.pi * e / 3)) / 2 for e in range(3)]
+    expected = [cosine[0] * (s + 1) / 6 for s in range(4)]
+    expected += [cosine[1] * (s + 1) / 6 for s in range(4, 6)] + [cosine[1]] * 2
+    expected += [cosine[2]] * 4
+    assert rates == pytest.approx(expected)
+    lines = [json.loads(x) for x in (tmp_path / "run" / "log.jsonl").read_text().splitlines()]
+    assert [r["lr"] for r in lines] == pytest.approx(cosine)  # the log shows the cosine value

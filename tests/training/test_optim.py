@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 
+import pytest
 import torch
 from torch import nn
 
@@ -68,3 +69,18 @@ def test_retarget_schedule_follows_the_longer_cosine_from_the_current_epoch() ->
         scheduler.step()
     expected = [0.5 * (1 + math.cos(math.pi * e / 5)) for e in range(1, 5)]
     assert all(math.isclose(a, b, rel_tol=1e-9) for a, b in zip(lrs, expected))
+
+
+def test_warmup_scales_the_scheduled_rate_linearly_then_leaves_it() -> None:
+    from fokd_pyg.training.optim import apply_warmup
+
+    optimizer, _ = build_optimizer(_Net(), lr=1e-2, epochs=4)
+    scheduled = [g["lr"] for g in optimizer.param_groups]
+    seen = []
+    for step in range(6):
+        apply_warmup(optimizer, scheduled, step, warmup_steps=4)
+        seen.append(optimizer.param_groups[0]["lr"])
+    assert seen == pytest.approx([2.5e-3, 5e-3, 7.5e-3, 1e-2, 1e-2, 1e-2])
+    assert all(g["lr"] == pytest.approx(1e-2) for g in optimizer.param_groups)
+    apply_warmup(optimizer, scheduled, 0, warmup_steps=0)  # no warm-up: the scheduled rate
+    assert optimizer.param_groups[1]["lr"] == pytest.approx(1e-2)
