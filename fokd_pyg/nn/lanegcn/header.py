@@ -61,17 +61,29 @@ class Header(nn.Module):
         self.reg_out = nn.ModuleList([nn.Linear(dim, 2 * future_steps) for _ in range(num_modes)])
         self.goal = GoalScorer(dim)
 
-    def forward(self, x: Tensor) -> tuple[Tensor, Tensor, Tensor]:
-        """Decode ``x [N, D]``.
+    def decode(self, x: Tensor) -> tuple[Tensor, Tensor, Tensor]:
+        """Decode ``x [N, D]`` in head order: entry ``k`` of the mode axis is regression
+        head ``k`` (``reg_hidden[k]``, ``reg_out[k]``).
 
         Returns:
             ``offset [N, K, T, 2]`` (positions minus the current one, scene-frame axes),
-            ``score [N, K]`` and ``hidden [N, K, D]``, sorted by descending score.
+            ``score [N, K]`` and ``hidden [N, K, D]``, unsorted.
         """
         hidden = torch.stack([block(x) for block in self.reg_hidden], dim=1)
         offset = torch.stack([out(hidden[:, k]) for k, out in enumerate(self.reg_out)], dim=1)
         offset = offset.view(x.shape[0], self.num_modes, self.future_steps, 2)
         score = self.goal(x, offset[:, :, -1].detach())
-        score, order = score.sort(dim=1, descending=True)
+        return offset, score, hidden
+
+    def forward(self, x: Tensor) -> tuple[Tensor, Tensor, Tensor]:
+        """Decode ``x [N, D]`` (:meth:`decode`) and sort the modes of every agent.
+
+        Returns:
+            ``offset [N, K, T, 2]``, ``score [N, K]`` and ``hidden [N, K, D]`` sorted by
+            descending score: entry ``k`` is the agent's ``k``-th most likely mode (its
+            rank), whichever head produced it.
+        """
+        offset, score, hidden = self.decode(x)
+        score, order = score.sort(dim=1, descending=True)  # order [N, K]: head of rank k
         rows = torch.arange(x.shape[0], device=x.device).unsqueeze(1)
         return offset[rows, order], score, hidden[rows, order]

@@ -83,6 +83,20 @@ class LaneGCN(nn.Module):
     * ``global``: the actor feature after A2A, the header's input ``[N, D]``;
     * ``decoder_hidden``: each mode's regression hidden feature ``[N, K, D]``.
 
+    Mode pairing in output KD. LaneGCN declares no pairing of its own (its recipes set
+    no ``mode_matching``), so the Distiller's default ``"index"`` pairs entry ``k`` of the
+    student's mode axis with entry ``k`` of the teacher's
+    (:mod:`fokd_pyg.distill.output`). Both models sort their modes per agent by
+    descending score (:class:`.Header`), so entry ``k`` is the ``k``-th most likely mode,
+    not regression head ``k``: the student's rank-``k`` mode learns the teacher's
+    rank-``k`` trajectory (whichever head produced either), and the mode cross-entropy
+    compares the two sorted score vectors. The pairing is by rank because the sorted
+    modes are what LaneGCN outputs (the official header sorts them too, and the teacher
+    cache stores them so); its head order never leaves :meth:`.Header.decode`, and a
+    separately trained student's head ``k`` has no reason to mean the teacher's head
+    ``k`` either. ``mode_matching="trajectory"`` or ``"winner"`` pair by distance and do
+    not depend on the order.
+
     Args:
         map_source: ``"lane"`` (teacher) or ``"proxy"`` (mapless student).
         embed_dim: ``D`` (LaneGCN's ``n_actor = n_map = 128``).
