@@ -57,6 +57,7 @@ from fokd_pyg.nn.taps import TapRecord
 __all__ = [
     "GOAL_HEATMAP",
     "GOAL_KEYS",
+    "PAPER_TOP_N",
     "GoalHeatmapDistillation",
     "GoalKDWarning",
     "cell_probability",
@@ -69,6 +70,8 @@ __all__ = [
 GOAL_HEATMAP = "goal_heatmap"
 #: Teacher output keys the goal KD reads.
 GOAL_KEYS = ("goal", "goal_log_prob", "goal_agent", "goal_frame", "target_mask")
+#: Teacher goals kept per agent (the paper's ``N``; the teacher cache stores as many).
+PAPER_TOP_N = 100
 #: Student laws whose standard CDF the cell probability knows.
 STUDENT_DISTRIBUTIONS = ("gaussian", "laplace")
 
@@ -267,7 +270,7 @@ class GoalHeatmapDistillation(nn.Module):
 
     def __init__(
         self,
-        top_n: int = 100,
+        top_n: int = PAPER_TOP_N,
         student_distribution: str = "gaussian",
         teacher_name: str = "teacher",
         student_name: str = "student",

@@ -7,15 +7,36 @@ the graph: :func:`build_teacher_cache` runs it once over a dataset and stores, p
 ``pi``, in a compact dtype (float16 by default), in one file written atomically and
 keyed by the SHA-1 of the teacher checkpoint file and the dataset's cache key.
 
+**Goal-based teachers** (``output_distribution = "goal_heatmap"``, e.g. DenseTNT) also
+get, per agent, ``goal_frame [N, 3]`` and ``target_mask [N]``, and per goal the
+``goal_top_n`` (100, the paper's ``N``; all when fewer) most probable goals of every
+agent, chosen by :func:`~fokd_pyg.distill.goal_heatmap.top_goals` in the order it
+returns them: ``goal/pos [G, 2]`` (goal frame), ``goal/log_prob [G]`` (the teacher's,
+not renormalised), ``goal/agent [G]`` (the agent's row within its scene) and
+``goal/scene [G]`` (the dataset index of its scene, non-decreasing). These are stored
+in float32 / int32 whatever ``dtype``: goal KD from the cache is then exactly goal KD
+from the live teacher (it keeps the same goals, in the same order, with the same
+values).
+
 The file carries a SHA-256 of its tensors (:func:`tensors_digest`: names, dtypes,
 shapes and bytes). A cache whose tensors do not match it, or hold a NaN or infinite
-value, is rebuilt with a warning naming the file; a teacher that outputs non-finite
-values is an error naming the scenes.
+value, or goals out of order, is rebuilt with a warning naming the file; a teacher that
+outputs non-finite values is an error naming the scenes.
+
+**Streaming.** With ``mmap`` the file is memory-mapped (``torch.load(mmap=True)``)
+instead of read: the OS pages rows in as graphs are indexed, so a cache larger than
+memory can be trained from. :func:`build_teacher_cache` follows the graph cache's
+setting (``TrainConfig.cache_mmap``, which its dataset carries) unless told; ``auto``
+maps a file larger than :func:`~fokd_pyg.data.dataset.mmap_threshold`. The checksum and
+the finiteness check read the tensors in chunks of 16 MiB, in both modes, so that
+validation never holds a second copy of a field. Building still gathers the whole cache
+in memory before writing it (then re-opens it mapped).
 
 :class:`TeacherAnnotated` wraps the dataset and attaches the cached rows to each
-graph's ``agent`` store (``teacher/<name>``); PyG's collation then concatenates them in
-the batch's agent order, and :func:`teacher_outputs_from_batch` turns a batch back into
-the ``{"taps": ..., "out": ...}`` the :class:`~fokd_pyg.distill.Distiller` accepts.
+graph's ``agent`` store (``teacher_<name>``) and its goals to a ``teacher_goal`` node
+store; PyG's collation then concatenates them in the batch's order, and
+:func:`teacher_outputs_from_batch` turns a batch back into the ``{"taps": ..., "out":
+...}`` the :class:`~fokd_pyg.distill.Distiller` accepts.
 """
 
 from __future__ import annotations
@@ -24,7 +45,7 @@ import hashlib
 import json
 import os
 import warnings
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -34,98 +55,234 @@ from torch_geometric.data import HeteroData
 from torch_geometric.loader import DataLoader
 from tqdm.auto import tqdm
 
+from fokd_pyg.data.dataset import mmap_threshold
 from fokd_pyg.distill.distiller import TeacherOutputs
+from fokd_pyg.distill.goal_heatmap import GOAL_HEATMAP, PAPER_TOP_N, top_goals
 from fokd_pyg.files import atomic_write
 from fokd_pyg.nn.taps import TapRecord, TapRecorder
 
 __all__ = [
+    "GOAL_STORE",
     "TeacherAnnotated",
     "TeacherCache",
     "build_teacher_cache",
+    "graph_cache_mmap",
     "teacher_outputs_from_batch",
     "tensors_digest",
 ]
 
 #: Format of the cache file (part of the key ``fokd distill`` gives it).
-CACHE_VERSION = 2
+CACHE_VERSION = 3
 _OUTPUTS = ("loc", "scale", "pi")
+#: Per-agent outputs a goal-based teacher adds (stored in float32 / bool).
+_GOAL_OUTPUTS = ("goal_frame", "target_mask")
+#: Cached goal field -> the teacher output it holds (per goal).
+_GOAL_FIELDS = {"pos": "goal", "log_prob": "goal_log_prob"}
 _PREFIX = "teacher_"
+#: Node store of the annotated graph that holds its cached goals.
+GOAL_STORE = "teacher_goal"
+#: Elements checked or hashed at a time (bounded memory on a memory-mapped cache).
+_CHUNK = 1 << 24
+
+
+def _flat_chunks(value: Tensor, size: int = _CHUNK) -> Iterator[Tensor]:
+    """``value`` flattened, in consecutive pieces of at most ``size`` elements."""
+    flat = value.detach().cpu().contiguous().reshape(-1)
+    for start in range(0, flat.numel(), size):
+        yield flat[start : start + size]
 
 
 def tensors_digest(fields: dict[str, Tensor], ptr: Tensor) -> str:
-    """SHA-256 over the names, dtypes, shapes and bytes of ``fields`` (sorted) and ``ptr``."""
+    """SHA-256 over the names, dtypes, shapes and bytes of ``fields`` (sorted) and ``ptr``
+    (read in chunks: a memory-mapped field is never copied whole)."""
     digest = hashlib.sha256()
     for name, value in [*sorted(fields.items()), ("ptr", ptr)]:
-        value = value.detach().cpu().contiguous()
         digest.update(f"{name}\0{value.dtype}\0{list(value.shape)}\0".encode())
-        digest.update(value.reshape(-1).view(torch.uint8).numpy().tobytes())
+        for chunk in _flat_chunks(value):
+            digest.update(chunk.view(torch.uint8).numpy().data)
     return digest.hexdigest()
 
 
 def _non_finite(fields: dict[str, Tensor]) -> str | None:
     """The first float field holding a NaN or an infinity, else None."""
     for name, value in sorted(fields.items()):
-        if value.is_floating_point() and not torch.isfinite(value).all():
+        if value.is_floating_point() and not all(
+            bool(torch.isfinite(c).all()) for c in _flat_chunks(value)
+        ):
             return name
     return None
 
 
+def _goal_problem(goals: dict[str, Tensor], num_graphs: int) -> str | None:
+    """Why the cached goals are malformed (missing fields, lengths, scene order), or None."""
+    wanted = {*_GOAL_FIELDS, "agent", "scene"}
+    if set(goals) != wanted:
+        return f"goal fields {sorted(goals)}, expected {sorted(wanted)}"
+    count = goals["scene"].shape[0]
+    if any(v.shape[0] != count for v in goals.values()) or goals["pos"].shape[1:] != (2,):
+        return "goal fields of different lengths"
+    for chunk in _flat_chunks(goals["scene"]):
+        if chunk.numel() and (int(chunk.min()) < 0 or int(chunk.max()) >= num_graphs):
+            return f"goal scene index outside 0..{num_graphs - 1}"
+    scene = goals["scene"]
+    for start in range(0, count, _CHUNK):
+        piece = scene[max(start - 1, 0) : start + _CHUNK]
+        if piece.numel() > 1 and bool((piece[1:] < piece[:-1]).any()):
+            return "goals not sorted by scene"
+    return None
+
+
+def _with_goals(fields: dict[str, Tensor], goals: dict[str, Tensor] | None) -> dict[str, Tensor]:
+    """What the checksum covers: the per-agent fields and the goals (``goal/<name>``)."""
+    return {**fields, **{f"goal/{k}": v for k, v in (goals or {}).items()}}
+
+
 class TeacherCache:
     """Per-graph teacher rows: ``fields[name]`` is ``[sum N, ...]``, graph ``i`` owns
-    rows ``ptr[i]:ptr[i+1]``."""
+    rows ``ptr[i]:ptr[i+1]``; ``goals[name]`` (goal-based teachers, else None) is
+    ``[G, ...]``, graph ``i`` owns the goals whose ``goals["scene"]`` is ``i``
+    (``goal_ptr [len + 1]``).
 
-    def __init__(self, fields: dict[str, Tensor], ptr: Tensor, key: dict[str, Any]) -> None:
+    Args:
+        fields: Per-agent rows (``tap/<name>``, ``mask/<name>``, ``out/<name>``).
+        ptr: ``[len + 1]`` row offsets of the graphs.
+        key: What the cache was built for.
+        goals: ``pos [G, 2]``, ``log_prob [G]``, ``agent [G]`` (row within its scene),
+            ``scene [G]`` (non-decreasing), or None.
+        goal_top_n: Goals kept per agent when the cache was built (None without goals).
+        mapped: Whether the tensors are memory-mapped from the file.
+    """
+
+    def __init__(
+        self,
+        fields: dict[str, Tensor],
+        ptr: Tensor,
+        key: dict[str, Any],
+        goals: dict[str, Tensor] | None = None,
+        goal_top_n: int | None = None,
+        mapped: bool = False,
+    ) -> None:
         self.fields, self.ptr, self.key = fields, ptr, key
+        self.goals, self.goal_top_n, self.mapped = goals, goal_top_n, mapped
+        self.goal_ptr: Tensor | None = None
+        if goals is not None:
+            bounds = torch.arange(len(self) + 1, dtype=goals["scene"].dtype)
+            self.goal_ptr = torch.searchsorted(goals["scene"], bounds)
 
     def __len__(self) -> int:
         return int(self.ptr.numel() - 1)
 
     def rows(self, index: int) -> dict[str, Tensor]:
+        """Graph ``index``'s per-agent rows ``{name: [N_i, ...]}`` (views)."""
         a, b = int(self.ptr[index]), int(self.ptr[index + 1])
         return {name: value[a:b] for name, value in self.fields.items()}
 
+    def goal_rows(self, index: int) -> dict[str, Tensor] | None:
+        """Graph ``index``'s goals ``{name: [G_i, ...]}`` (views), or None without goals."""
+        if self.goals is None or self.goal_ptr is None:
+            return None
+        a, b = int(self.goal_ptr[index]), int(self.goal_ptr[index + 1])
+        return {name: value[a:b] for name, value in self.goals.items()}
+
     def save(self, path: Path) -> None:
         """Write the cache and its :func:`tensors_digest` to ``path`` (atomically)."""
-        payload = {
+        payload: dict[str, Any] = {
             "fields": self.fields,
             "ptr": self.ptr,
             "key": json.dumps(self.key),
-            "sha256": tensors_digest(self.fields, self.ptr),
+            "sha256": tensors_digest(_with_goals(self.fields, self.goals), self.ptr),
         }
+        if self.goals is not None:
+            payload.update(goals=self.goals, goal_top_n=self.goal_top_n)
         with atomic_write(path) as f:
             torch.save(payload, f)
 
     @classmethod
-    def load(cls, path: Path, key: dict[str, Any]) -> TeacherCache | None:
+    def load(cls, path: Path, key: dict[str, Any], mmap: bool | None = None) -> TeacherCache | None:
         """The cache at ``path`` if it is readable, was built for ``key``, matches its
-        checksum and is finite; else None (with a warning naming the file and the reason
-        when the file exists)."""
+        checksum, is finite and has well-formed goals; else None (with a warning naming the
+        file and the reason when the file exists).
+
+        Args:
+            path: Cache file.
+            key: What it must have been built for.
+            mmap: Memory-map the tensors (True), read them (False), or map a file larger
+                than :func:`~fokd_pyg.data.dataset.mmap_threshold` (None).
+        """
         if not path.is_file():
             return None
+        mapped = _use_mmap(mmap, path)
         try:
-            raw = torch.load(path, map_location="cpu", weights_only=True)
+            raw = torch.load(path, map_location="cpu", weights_only=True, mmap=mapped)
             stored = json.loads(raw["key"])
             fields, ptr, checksum = raw["fields"], raw["ptr"], raw["sha256"]
+            goals, top_n = raw.get("goals"), raw.get("goal_top_n")
         except Exception as exc:  # corrupt or truncated file
             warnings.warn(f"teacher cache {path} is unreadable ({exc}); rebuilding", stacklevel=2)
             return None
         if stored != key:
             warnings.warn(f"teacher cache {path} is stale (other key); rebuilding", stacklevel=2)
             return None
-        if tensors_digest(fields, ptr) != checksum:
+        if tensors_digest(_with_goals(fields, goals), ptr) != checksum:
             warnings.warn(
                 f"teacher cache {path} fails its checksum (tensors changed); rebuilding",
                 stacklevel=2,
             )
             return None
-        bad = _non_finite(fields)
+        bad = _non_finite(_with_goals(fields, goals))
         if bad is not None:
             warnings.warn(
                 f"teacher cache {path}: field {bad!r} holds NaN or infinite values; rebuilding",
                 stacklevel=2,
             )
             return None
-        return cls(fields, ptr, stored)
+        problem = None if goals is None else _goal_problem(goals, int(ptr.numel() - 1))
+        if problem is not None:
+            warnings.warn(f"teacher cache {path}: {problem}; rebuilding", stacklevel=2)
+            return None
+        return cls(fields, ptr, stored, goals, top_n, mapped)
+
+
+def _use_mmap(mmap: bool | None, path: Path) -> bool:
+    """``mmap``, or (None) whether the file is larger than the mapping threshold."""
+    if mmap is not None:
+        return mmap
+    return path.stat().st_size > mmap_threshold()
+
+
+def graph_cache_mmap(dataset: Any) -> bool | None:
+    """The ``mmap`` setting of the graph cache under ``dataset`` (through ``Subset`` and
+    other wrappers with a ``dataset`` attribute): ``TrainConfig.cache_mmap`` as
+    :func:`~fokd_pyg.training.load_dataset` passed it; None (auto) when there is none."""
+    seen = 0
+    while dataset is not None and seen < 16:
+        if hasattr(dataset, "mmap"):
+            value = dataset.mmap
+            return value if value is None else bool(value)
+        dataset, seen = getattr(dataset, "dataset", None), seen + 1
+    return None
+
+
+def _is_goal_teacher(teacher: nn.Module) -> bool:
+    return getattr(teacher, "output_distribution", None) == GOAL_HEATMAP
+
+
+def _goal_chunk(out: dict[str, Tensor], batch: Any, first: int, top_n: int) -> dict[str, Tensor]:
+    """The ``top_n`` goals per agent of one batch's output, with their agent's row within
+    its scene and the dataset index ``first + b`` of its scene ``b``."""
+    missing = [k for k in ("goal", "goal_log_prob", "goal_agent", *_GOAL_OUTPUTS) if k not in out]
+    if missing:
+        raise KeyError(f"the goal-heat-map teacher's output lacks {missing}")
+    agent = batch["agent"]
+    keep = top_goals(out["goal_log_prob"].detach(), out["goal_agent"], top_n)
+    rows = out["goal_agent"][keep]
+    scene = agent.batch[rows]
+    chunk = {
+        name: out[key][keep].detach().to("cpu", torch.float32) for name, key in _GOAL_FIELDS.items()
+    }
+    chunk["agent"] = (rows - agent.ptr[scene]).to("cpu", torch.int32)
+    chunk["scene"] = (scene + first).to("cpu", torch.int32)
+    return chunk
 
 
 def _records(
@@ -146,6 +303,8 @@ def build_teacher_cache(
     batch_size: int = 32,
     device: str | torch.device = "cpu",
     progress: bool = True,
+    mmap: bool | None = None,
+    goal_top_n: int = PAPER_TOP_N,
 ) -> TeacherCache:
     """Load the cache at ``path`` for ``key``, or run ``teacher`` over ``dataset`` and
     write it (atomically).
@@ -156,10 +315,27 @@ def build_teacher_cache(
         taps: Tap names to store (per-agent ``[N, ...]`` rows).
         path: Cache file.
         key: What the cache depends on (teacher digest, dataset key, taps, dtype).
-        dtype: Storage dtype of float tensors (masks stay bool).
+        dtype: Storage dtype of float tensors (masks and goals excepted).
+        mmap: Memory-map the cache (True), read it into memory (False); None: as the
+            graph cache of ``dataset`` is (:func:`graph_cache_mmap`), by size when that
+            is automatic.
+        goal_top_n: Goals stored per agent of a goal-based teacher (the goal KD's
+            ``top_n``; a cache built with another is rebuilt).
     """
     path = Path(path)
-    cached = TeacherCache.load(path, key)
+    if goal_top_n < 1:
+        raise ValueError(f"goal_top_n must be >= 1, got {goal_top_n}")
+    if mmap is None:
+        mmap = graph_cache_mmap(dataset)
+    goal_teacher = _is_goal_teacher(teacher)
+    cached = TeacherCache.load(path, key, mmap)
+    if cached is not None and goal_teacher and cached.goal_top_n != goal_top_n:
+        warnings.warn(
+            f"teacher cache {path} holds {cached.goal_top_n} goals per agent, not "
+            f"{goal_top_n}; rebuilding",
+            stacklevel=2,
+        )
+        cached = None
     if cached is not None:
         if len(cached) != len(dataset):
             raise ValueError(
@@ -169,7 +345,9 @@ def build_teacher_cache(
     teacher.eval()
     loader = DataLoader(dataset, batch_size=batch_size, shuffle=False)
     chunks: dict[str, list[Tensor]] = {}
+    goal_chunks: dict[str, list[Tensor]] = {}
     counts: list[Tensor] = []
+    first = 0
     bar = tqdm(loader, desc="teacher cache", disable=not progress, unit="batch", leave=False)
     for batch in bar:
         batch = batch.to(device)
@@ -190,12 +368,32 @@ def build_teacher_cache(
             chunks.setdefault(f"mask/{name}", []).append(mask.to("cpu"))
         for name in _OUTPUTS:
             chunks.setdefault(f"out/{name}", []).append(out[name].detach().to("cpu", dtype))
+        if goal_teacher:
+            for name in _GOAL_OUTPUTS:
+                wanted = torch.bool if name == "target_mask" else torch.float32
+                chunks.setdefault(f"out/{name}", []).append(out[name].detach().to("cpu", wanted))
+            for name, value in _goal_chunk(out, batch, first, goal_top_n).items():
+                goal_chunks.setdefault(name, []).append(value)
+            _check_finite({f"goal/{k}": v for k, v in goal_chunks.items()}, batch, path)
         _check_finite(chunks, batch, path)
+        first += int(batch.num_graphs)
     sizes = torch.cat(counts) if counts else torch.zeros(0, dtype=torch.long)
     ptr = torch.cat([torch.zeros(1, dtype=torch.long), sizes.long().cumsum(0)])
     fields = {name: torch.cat(parts) for name, parts in chunks.items()}
-    cache = TeacherCache(fields, ptr, key)
+    goals = None
+    if goal_teacher:
+        goals = {name: torch.cat(parts) for name, parts in goal_chunks.items()}
+        if not goals:  # an empty dataset
+            goals = {"pos": torch.zeros(0, 2), "log_prob": torch.zeros(0)}
+            goals.update(agent=torch.zeros(0, dtype=torch.int32), scene=goals["agent"].clone())
+    cache = TeacherCache(fields, ptr, key, goals, goal_top_n if goal_teacher else None)
     cache.save(path)
+    if _use_mmap(mmap, path):  # train from the mapped file, not the copy built here
+        del cache, fields, goals, chunks, goal_chunks
+        mapped = TeacherCache.load(path, key, mmap=True)
+        if mapped is None:
+            raise RuntimeError(f"teacher cache {path} just written cannot be read back")
+        return mapped
     return cache
 
 
@@ -211,7 +409,10 @@ def _check_finite(chunks: dict[str, list[Tensor]], batch: Any, path: Path) -> No
 
 
 class TeacherAnnotated(torch.utils.data.Dataset):
-    """``dataset[i]`` with the cached teacher rows attached as ``agent['teacher_<field>']``."""
+    """``dataset[i]`` with the cached teacher rows attached as ``agent['teacher_<field>']``
+    (fresh tensors) and, for a goal-based teacher, its goals as the node store
+    ``teacher_goal`` (``pos [G_i, 2]``, ``log_prob [G_i]``, ``agent_row [G_i]``: the
+    agent's row within the graph)."""
 
     def __init__(self, dataset: Any, cache: TeacherCache) -> None:
         if len(cache) != len(dataset):
@@ -230,17 +431,44 @@ class TeacherAnnotated(torch.utils.data.Dataset):
                 f"teacher cache rows of graph {index} ({graph.scene_id}) do not match its agents"
             )
         for name, value in rows.items():
-            agent[_PREFIX + name.replace("/", "_")] = value
+            agent[_PREFIX + name.replace("/", "_")] = value.clone()
+        goals = self.cache.goal_rows(index)
+        if goals is not None:
+            row = goals["agent"].long()
+            if row.numel() and int(row.max()) >= agent.num_nodes:
+                raise ValueError(
+                    f"teacher cache goals of graph {index} ({graph.scene_id}) name agent "
+                    f"{int(row.max())} of {agent.num_nodes}"
+                )
+            store = graph[GOAL_STORE]
+            store.num_nodes = int(row.numel())
+            store.pos, store.log_prob = goals["pos"].clone(), goals["log_prob"].clone()
+            store.agent_row = row
         return graph
 
 
 def teacher_outputs_from_batch(batch: HeteroData, taps: Sequence[str]) -> TeacherOutputs:
     """The Distiller's ``teacher_outputs`` from a batch of :class:`TeacherAnnotated` graphs
-    (float32 again)."""
+    (float32 again). A batch with cached goals adds the goal-heat-map outputs: ``goal [G,
+    2]``, ``goal_log_prob [G]``, ``goal_agent [G]`` (row in the batch), ``goal_batch
+    [G]``, ``goal_frame [N, 3]`` and ``target_mask [N]``."""
     agent = batch["agent"]
     records = {
         name: TapRecord(agent[f"{_PREFIX}tap_{name}"].float(), agent[f"{_PREFIX}mask_{name}"])
         for name in taps
     }
     out = {name: agent[f"{_PREFIX}out_{name}"].float() for name in _OUTPUTS}
+    if GOAL_STORE in batch.node_types:
+        goals = batch[GOAL_STORE]
+        count = goals.pos.shape[0]
+        scene = goals.batch if "batch" in goals else goals.agent_row.new_zeros(count)
+        offset = agent.ptr[scene] if "ptr" in agent else torch.zeros_like(scene)
+        out.update(
+            goal=goals.pos.float(),
+            goal_log_prob=goals.log_prob.float(),
+            goal_agent=goals.agent_row + offset,
+            goal_batch=scene,
+            goal_frame=agent[f"{_PREFIX}out_goal_frame"].float(),
+            target_mask=agent[f"{_PREFIX}out_target_mask"].bool(),
+        )
     return {"taps": records, "out": out}
