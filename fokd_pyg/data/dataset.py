@@ -32,14 +32,23 @@ larger than :func:`mmap_threshold` (a quarter of RAM) is mapped.
 corrupt the cache.
 
 Building (``workers > 0``) runs a ``concurrent.futures`` process pool (a worker that
-dies raises instead of hanging), each worker building whole shards. Workers start from a
-``forkserver`` that has imported this module (``spawn`` where there is none): the server
-pays the torch import once per Python process, later pools start in milliseconds. The
-source must be picklable (it may drop big arrays in ``__getstate__`` and reload them);
-the parent's ``sys.path`` goes with it. Not ``fork``: a forked child that enters an
-OpenMP region after the parent ran a multi-threaded torch op (here: ``min`` of a large
-shard tensor) hangs in libgomp, and the fix DataLoader uses, one thread per worker, is
-not this library's call to make. If a scene fails, the error propagates (a source's
+dies raises instead of hanging), each worker building whole shards with its share of the
+CPUs as torch threads (CPUs // workers, at least 1), while the parent loads each finished
+shard. Workers start from a ``forkserver`` that has imported this module and the
+source's (``spawn`` where there is none): the server pays the torch import once per
+Python process, later pools start in milliseconds. The source must be picklable (it may
+drop big arrays in ``__getstate__`` and reload them); the parent's ``sys.path`` goes with
+it. Like every ``forkserver`` / ``spawn`` child, each worker first re-runs the main
+script as module ``__mp_main__``, so a script must keep its top-level code under ``if
+__name__ == "__main__":``; a dataset created by that re-run raises a ``RuntimeError``
+saying so (it would otherwise wait forever for the cache lock its parent holds).
+
+Not ``fork``: a forked child that enters an OpenMP region after the parent ran a
+multi-threaded torch op (here: ``min`` of a large shard tensor) hangs in libgomp unless
+it stays on one torch thread (DataLoader's fix), and a build worker may have more than
+one.
+
+If a scene fails, the error propagates (a source's
 :class:`~fokd_pyg.scene.SceneError` names the scene and its file; other errors are
 wrapped in a ``RuntimeError`` naming the source and scene index) and neither the shards
 of that build, nor its temporary files, nor a manifest are left on disk. Opening holds an
@@ -155,14 +164,42 @@ def _exit_with_parent(pid: int, interval: float = 1.0) -> None:
     threading.Thread(target=watch, name="fokd-parent-watch", daemon=True).start()
 
 
+def _reimported_main_script() -> str | None:
+    """The main script's path when this call runs inside multiprocessing's re-import of it,
+    else None.
+
+    A ``forkserver`` or ``spawn`` child (the forkserver preloading ``__main__``, or a
+    worker preparing itself) re-runs the parent's main script as module ``__mp_main__``
+    before it serves anything. A dataset built by that script's top-level code would then
+    wait for the cache lock that the parent holds while the parent waits for this child.
+    """
+    frame = sys._getframe(1)
+    while frame is not None:
+        if frame.f_code.co_name == "<module>" and frame.f_globals.get("__name__") == "__mp_main__":
+            return str(frame.f_globals.get("__file__") or frame.f_code.co_filename)
+        frame = frame.f_back  # type: ignore[assignment]
+    return None
+
+
 _WORKER: dict[str, Any] = {}
 
 
-def _worker_init(sys_path: list[str], payload: bytes, parent: int) -> None:
+def _usable_cpus() -> int:
+    """CPUs this process may run on (its affinity mask where the OS has one)."""
+    try:
+        return len(os.sched_getaffinity(0))
+    except AttributeError:  # pragma: no cover - not Linux
+        return os.cpu_count() or 1
+
+
+def _worker_init(sys_path: list[str], payload: bytes, parent: int, threads: int) -> None:
     # The parent's sys.path first (a forkserver on Python 3.11 does not pass it on), then
     # the source, whose class may live in a module only that path can import. A worker's
     # OS parent is the forkserver, which outlives a killed run: watch the run itself.
+    # Each worker gets its share of the CPUs as torch threads: with torch's default (all
+    # of them) k workers run k * CPUs threads, which oversubscribes the machine.
     sys.path[:0] = [p for p in sys_path if p not in sys.path]
+    torch.set_num_threads(threads)
     _WORKER.update(pickle.loads(payload))
     _exit_with_parent(parent)
 
@@ -245,6 +282,14 @@ class SceneGraphDataset(Dataset):
         start_method: str | None = None,
         mmap: bool | None = None,
     ) -> None:
+        script = _reimported_main_script()
+        if script is not None:
+            raise RuntimeError(
+                f"SceneGraphDataset was created while a worker process re-imported the main "
+                f"script {script}: put the script's top-level code under "
+                f'`if __name__ == "__main__":` (worker processes re-run the script\'s '
+                f"unguarded code), or build with workers=0"
+            )
         methods = mp.get_all_start_methods()
         default = "forkserver" if "forkserver" in methods else "spawn"
         self.start_method = start_method or default
@@ -306,14 +351,23 @@ class SceneGraphDataset(Dataset):
             else:
                 loaded[shard["file"]] = graphs
         if todo:
-            built = {e["file"]: e for e in self._build(todo, workers, progress)}
+            # The mapping decision needs the final cache size: estimate it from the shards
+            # on hand and the mean built shard so far, so each shard loads as it lands.
+            kept = self._cache_bytes - sum(int(s.get("bytes", 0)) for s in todo)
+            built: dict[str, dict[str, Any]] = {}
+
+            def load_built(entry: dict[str, Any]) -> None:
+                built[entry["file"]] = entry
+                mean = sum(e["bytes"] for e in built.values()) / len(built)
+                self._cache_bytes = kept + int(mean * len(todo))
+                graphs = self._load_shard(entry, warn=False)
+                if graphs is None:
+                    raise RuntimeError(f"shard {self.cache_dir / entry['file']} unreadable")
+                loaded[entry["file"]] = graphs
+
+            self._build(todo, workers, progress, load_built)
             manifest["shards"] = [built.get(s["file"], s) for s in manifest["shards"]]
             self._cache_bytes = sum(int(s.get("bytes", 0)) for s in manifest["shards"])
-            for shard in todo:
-                graphs = self._load_shard(built[shard["file"]], warn=False)
-                if graphs is None:
-                    raise RuntimeError(f"shard {self.cache_dir / shard['file']} unreadable")
-                loaded[shard["file"]] = graphs
             text = json.dumps({"format": SHARD_FORMAT, **manifest}, indent=1)
             _atomic_write(self.cache_dir / _MANIFEST, text.encode())
         self._shards = [loaded[s["file"]] for s in manifest["shards"]]
@@ -365,7 +419,15 @@ class SceneGraphDataset(Dataset):
             return None
         return graphs
 
-    def _build(self, shards: list[dict], workers: int, progress: bool) -> list[dict[str, Any]]:
+    def _build(
+        self,
+        shards: list[dict],
+        workers: int,
+        progress: bool,
+        on_built: Callable[[dict[str, Any]], None],
+    ) -> None:
+        """Build ``shards`` and pass each one's manifest entry to ``on_built`` as soon as
+        its file is in place (the parent loads it while the workers build on)."""
         self.cache_dir.mkdir(parents=True, exist_ok=True)
         tag = f"{os.getpid()}"
         bar = tqdm(
@@ -375,14 +437,13 @@ class SceneGraphDataset(Dataset):
             disable=not progress,
             leave=False,
         )
-        done: list[dict[str, Any]] = []
         try:
             if workers == 0:
                 for shard in shards:
                     args = (self.source, self.graph_kwargs, self.cache_dir, tag, shard)
-                    done.append(_build_shard(*args, on_scene=lambda: bar.update(1)))
+                    on_built(_build_shard(*args, on_scene=lambda: bar.update(1)))
             else:
-                done = self._build_parallel(shards, workers, tag, bar)
+                self._build_parallel(shards, workers, tag, bar, on_built)
         except BaseException:
             for shard in shards:
                 (self.cache_dir / shard["file"]).unlink(missing_ok=True)
@@ -393,14 +454,22 @@ class SceneGraphDataset(Dataset):
             raise
         finally:
             bar.close()
-        return done
 
     def _build_parallel(
-        self, shards: list[dict], workers: int, tag: str, bar: tqdm
-    ) -> list[dict[str, Any]]:
+        self,
+        shards: list[dict],
+        workers: int,
+        tag: str,
+        bar: tqdm,
+        on_built: Callable[[dict[str, Any]], None],
+    ) -> None:
         ctx = mp.get_context(self.start_method)
-        if self.start_method == "forkserver":  # import torch & co once, in the server
-            ctx.set_forkserver_preload(["__main__", __name__])
+        if self.start_method == "forkserver":
+            # Import torch & co and the source's module once, in the server. Not
+            # "__main__": Python before 3.14 ignores it, and where it works the server
+            # itself would run an unguarded main script.
+            preload = [__name__, type(self.source).__module__]
+            ctx.set_forkserver_preload([m for m in preload if m != "__main__"])
         state = {"source": self.source, "graph_kwargs": self.graph_kwargs}
         try:
             payload = pickle.dumps({**state, "folder": self.cache_dir, "tag": tag})
@@ -408,23 +477,24 @@ class SceneGraphDataset(Dataset):
             raise TypeError(
                 f"workers > 0 needs a picklable source; {self.source.name}: {exc}"
             ) from exc
-        init = (list(sys.path), payload, os.getpid())
-        done = []
-        with ProcessPoolExecutor(min(workers, len(shards)), ctx, _worker_init, init) as pool:
+        count = min(workers, len(shards))
+        init = (list(sys.path), payload, os.getpid(), max(1, _usable_cpus() // count))
+        with ProcessPoolExecutor(count, ctx, _worker_init, init) as pool:
             try:
                 for future in as_completed([pool.submit(_worker_build, s) for s in shards]):
                     status, result = future.result()
                     if status == "scene_error":
                         raise _scene_error(*result)
-                    done.append(result)
                     bar.update(result["count"])
+                    on_built(result)
             except BrokenProcessPool as exc:
                 raise RuntimeError(
-                    f"a worker building {self.source.name} died (killed, out of memory, or it "
-                    "could not start: with forkserver/spawn the main script must be a file, "
-                    "not stdin); workers=0 builds in this process"
+                    f"a worker building {self.source.name} died: killed, out of memory, or it "
+                    "could not start (each worker re-runs the main script, which must be a "
+                    "file, not stdin, with its top-level code under "
+                    '`if __name__ == "__main__":`; a worker\'s own error is printed above); '
+                    "workers=0 builds in this process"
                 ) from exc
             except BaseException:
                 pool.shutdown(wait=True, cancel_futures=True)  # no shard lands after cleanup
                 raise
-        return done

@@ -392,3 +392,42 @@ def test_a_build_worker_ends_when_its_run_is_gone(tmp_path: Path) -> None:
     start = time.perf_counter()
     result = subprocess.run([sys.executable, "-c", script], timeout=60)
     assert result.returncode == 3 and time.perf_counter() - start < 25
+
+
+_SCRIPT = """\
+import sys
+from fokd_pyg.data.dataset import SceneGraphDataset
+from fokd_pyg.data.registry import open_source
+
+{guard}ds = SceneGraphDataset(open_source("synthetic:scenes=8"), sys.argv[1], workers=2,
+{indent}                       progress=False, shard_size=4)
+{indent}print("built", len(ds))
+"""
+
+
+@pytest.mark.parametrize("guarded", [False, True])
+def test_a_main_script_building_with_workers(tmp_path: Path, guarded: bool) -> None:
+    """Workers re-run the main script: unguarded, its dataset used to wait forever for the
+    cache lock held by the parent; now the build fails at once saying what to do."""
+    import subprocess
+    import sys
+
+    guard, indent = ('if __name__ == "__main__":\n    ', "    ") if guarded else ("", "")
+    script = tmp_path / "build.py"
+    script.write_text(_SCRIPT.format(guard=guard, indent=indent))
+    result = subprocess.run(
+        [sys.executable, str(script), str(tmp_path / "cache")],
+        capture_output=True,
+        text=True,
+        timeout=240,  # before the fix the unguarded script never ended
+    )
+    if guarded:
+        assert result.returncode == 0, result.stderr
+        assert result.stdout.strip() == "built 8"
+    else:
+        assert result.returncode == 1
+        last = result.stderr.strip().splitlines()[-1]
+        assert last.startswith("RuntimeError: a worker building synthetic died")
+        assert 'if __name__ == "__main__":' in last
+        assert f"re-imported the main script {script}: put the script's" in result.stderr
+        assert cache_dirs(tmp_path / "cache") == []
