@@ -131,19 +131,23 @@ def _distill(args: argparse.Namespace) -> int:
 
 
 def _plot_predictions(args: argparse.Namespace) -> int:
+    from fokd_pyg.distill.goal_heatmap import GOAL_HEATMAP
+    from fokd_pyg.nn.densetnt.heatmap import focal_goal_heatmap
     from fokd_pyg.predict import focal_prediction, run_name
     from fokd_pyg.training import load_trained
     from fokd_pyg.viz import plot_predictions
 
     scene = _scene_of(args.source, args.index)
-    predictions = {}
+    predictions, heatmaps = {}, {}
     for ckpt in args.ckpt:
         model, config = load_trained(ckpt)
         name = run_name(config)
         while name in predictions:
             name += "'"
         predictions[name] = focal_prediction(model, scene, config)
-    out = plot_predictions(scene, predictions, args.out, extent=args.extent)
+        if getattr(model, "output_distribution", None) == GOAL_HEATMAP:  # e.g. DenseTNT
+            heatmaps[name] = focal_goal_heatmap(model, scene, config)
+    out = plot_predictions(scene, predictions, args.out, extent=args.extent, heatmaps=heatmaps)
     print(f"wrote {out}")
     return 0
 
@@ -165,9 +169,11 @@ def _eval(args: argparse.Namespace) -> int:
     needs_lanes = any(c.input == "map" for c in configs.values())
     check_source(args.data, needs_lanes=needs_lanes, label="--data")
     source = open_scenes(args.data, "--data")
+    _check_goal_objective(args.goal_objective)
     models = {ckpt: load_trained(ckpt, device) for ckpt in args.ckpt}
     for ckpt, (model, _) in models.items():  # a timing mismatch fails before any graph
         check_timing(model, source, ckpt, args.data)
+    goal_based = _set_goal_objective(models, args.goal_objective)
     rows = {}
     for ckpt, (model, config) in models.items():
         config.cache_dir = settings.get("cache_dir", TrainConfig.cache_dir)
@@ -176,9 +182,39 @@ def _eval(args: argparse.Namespace) -> int:
         metrics = evaluate(
             model, loader, k=args.k, device=device, progress=progress, agents=args.agents
         )
-        rows[f"{Path(ckpt).parent.name}/{Path(ckpt).name}"] = metrics
+        name = f"{Path(ckpt).parent.name}/{Path(ckpt).name}"
+        if ckpt in goal_based:
+            name += f" ({model.objective} goals)"
+        rows[name] = metrics
     print(json.dumps(rows, indent=1) if args.json else format_metrics(rows))
     return 0
+
+
+def _check_goal_objective(objective: str | None) -> None:
+    """Refuse a ``--goal-objective`` that is not one of the goal-set objectives."""
+    from fokd_pyg.nn.densetnt.model import OBJECTIVES
+
+    if objective is not None and objective not in OBJECTIVES:
+        raise _user_error(
+            f"--goal-objective must be one of {', '.join(OBJECTIVES)}, got {objective!r}"
+        )
+
+
+def _set_goal_objective(models: dict[str, Any], objective: str | None) -> set[str]:
+    """Make the goal-based models (those with ``set_objective``: DenseTNT teachers) choose
+    their goals by ``objective``; the checkpoints that are goal-based. A given objective
+    with no goal-based checkpoint is an error."""
+    goal_based = {c for c, (m, _) in models.items() if hasattr(m, "set_objective")}
+    if objective is None:
+        return goal_based
+    if not goal_based:
+        raise _user_error(
+            "--goal-objective chooses the goals of a goal-based teacher (densetnt --input "
+            "map), and no --ckpt is one"
+        )
+    for ckpt in goal_based:
+        models[ckpt][0].set_objective(objective)
+    return goal_based
 
 
 def _export(args: argparse.Namespace) -> int:
@@ -272,6 +308,14 @@ def _add_train(sub: argparse._SubParsersAction, common: argparse.ArgumentParser)
         choices=("focal", "scored"),  # fokd_pyg.evaluate.AGENTS
         help="score the focal agents, or every scored agent (Argoverse 2's scored tracks "
         "with their whole future observed) (default: focal)",
+    )
+    ev.add_argument(
+        "--goal-objective",
+        default=None,
+        metavar="OBJECTIVE",
+        help="what a goal-based teacher's K goals minimise (densetnt --input map): "
+        "miss_rate (the expected miss rate) or min_fde (the expected minFDE) "
+        "(default: the checkpoint's own, miss_rate unless trained otherwise)",
     )
     ev.set_defaults(func=_eval)
     exp = sub.add_parser(
@@ -375,7 +419,10 @@ def _add_plot(sub: argparse._SubParsersAction, common: argparse.ArgumentParser) 
     scene.add_argument("--extent", type=_positive_float, default=60.0, help="half-width, m")
     scene.set_defaults(func=_plot_scene)
     pred = psub.add_parser(
-        "predictions", parents=[common], help="several models' predictions side by side"
+        "predictions",
+        parents=[common],
+        help="several models' predictions side by side (a goal-based teacher's panel also "
+        "shows its goal heat map)",
     )
     pred.add_argument("source")
     pred.add_argument(

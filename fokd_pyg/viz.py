@@ -17,7 +17,12 @@ from fokd_pyg.files import atomic_write
 from fokd_pyg.graph import scene_frame
 from fokd_pyg.scene import AgentType, Scene
 
-__all__ = ["focal_errors", "plot_predictions", "plot_scene", "save_figure"]
+__all__ = ["HEATMAP_LABEL", "focal_errors", "plot_predictions", "plot_scene", "save_figure"]
+
+#: Label (and gid) of the goal heat-map layer of a prediction panel.
+HEATMAP_LABEL = "goal heat map"
+#: Goals less probable than this fraction of the most probable one are not drawn.
+_HEATMAP_FLOOR = 1e-3
 
 _TURN_COLOURS = {0: "#9aa5b1", 1: "#3b7dd8", 2: "#d8833b"}
 _FOCAL, _AV, _PROXY = "#d62728", "#1f4fbf", "#e3b505"
@@ -101,7 +106,31 @@ def _scale_bar(ax: Any, centre: np.ndarray, extent: float) -> None:
     ax.text(x1 - length / 2, y + 0.03 * extent, f"{length:g} m", ha="center", fontsize=8)
 
 
-def _legend_handles(scene: Scene, proxies: bool, predicted: bool) -> list[Any]:
+def _draw_heatmap(
+    ax: Any, origin: np.ndarray, rot: np.ndarray, goals: np.ndarray, prob: np.ndarray
+) -> Any:
+    """The goals ``[G, 2]`` (world frame) with probability at least 1e-3 of the largest,
+    as small squares on a log colour scale (orange, darker: more probable), under the
+    tracks and modes; the scatter's ``PathCollection`` (None without goals)."""
+    from matplotlib import colors
+
+    prob = np.asarray(prob, np.float64)
+    if prob.size == 0 or float(prob.max()) <= 0.0:
+        return None
+    top = float(prob.max())
+    shown = prob >= top * _HEATMAP_FLOOR
+    order = np.argsort(prob[shown])  # most probable drawn last, on top
+    local = ((np.asarray(goals, np.float64) - origin) @ rot)[shown][order]
+    return ax.scatter(
+        local[:, 0], local[:, 1], c=prob[shown][order], s=5, marker="s", linewidths=0,
+        cmap="Oranges", norm=colors.LogNorm(top * _HEATMAP_FLOOR, top), alpha=0.9,
+        zorder=2, label=HEATMAP_LABEL, gid=HEATMAP_LABEL,
+    )  # fmt: skip
+
+
+def _legend_handles(
+    scene: Scene, proxies: bool, predicted: bool, heatmap: bool = False
+) -> list[Any]:
     from matplotlib.lines import Line2D
 
     def line(
@@ -132,6 +161,10 @@ def _legend_handles(scene: Scene, proxies: bool, predicted: bool) -> list[Any]:
         )
     if predicted:
         handles += [line("black", "ground truth", width=2.2), line("#440154", "predicted modes")]
+    if heatmap:
+        handles.append(
+            Line2D([], [], color="#e6550d", ls="", marker="s", label=f"{HEATMAP_LABEL} (goals)")
+        )
     return handles
 
 
@@ -187,11 +220,13 @@ def plot_predictions(
     out: str | os.PathLike[str],
     extent: float | None = None,
     mapless: dict[str, bool] | None = None,
+    heatmaps: dict[str, tuple[np.ndarray, np.ndarray]] | None = None,
 ) -> Path:
     """One panel per model: the scene, the focal agent's true future and the model's
     modes, coloured by probability (one colour scale for all panels, the probability
     written at each endpoint); each panel is titled with the model's name and its
-    minADE / minFDE on this scene.
+    minADE / minFDE on this scene. A goal-based model's panel also shows its goal heat
+    map under the modes (``heatmaps``; the layer is labelled :data:`HEATMAP_LABEL`).
 
     Args:
         scene: The scene (world frame).
@@ -202,7 +237,16 @@ def plot_predictions(
             history, future and every mode (at least 20 m).
         mapless: run name -> whether the model is mapless (its panel then shows the agent
             proxies it reads); default: every name other than one starting with "teacher".
+        heatmaps: run name -> (``[G, 2]`` the focal agent's scored goals in the world
+            frame, ``[G]`` their probabilities), for goal-based models
+            (:func:`fokd_pyg.nn.densetnt.heatmap.focal_goal_heatmap`).
+
+    Raises:
+        ValueError: when ``heatmaps`` names a run that is not in ``predictions``.
     """
+    unknown = sorted(set(heatmaps or {}) - set(predictions))
+    if unknown:
+        raise ValueError(f"heat maps of {unknown} have no predictions (runs: {list(predictions)})")
     plt = _pyplot()
     from matplotlib import cm, colormaps, colors
 
@@ -226,6 +270,9 @@ def plot_predictions(
         shows_proxies = (mapless or {}).get(name, not name.lower().startswith("teacher"))
         any_proxies |= shows_proxies
         _draw_scene(ax, scene, extent, proxies=shows_proxies, future=False)
+        heat = (heatmaps or {}).get(name)
+        if heat is not None:
+            _draw_heatmap(ax, origin, rot, *heat)
         local = (np.asarray(traj, np.float64) - origin) @ rot
         ax.plot(*truth[valid].T, "-", color="black", lw=2.2, zorder=5)
         ax.plot(*truth[valid][-1], "x", color="black", ms=8, mew=2, zorder=5)
@@ -242,7 +289,7 @@ def plot_predictions(
     fig.colorbar(cm.ScalarMappable(norm=norm, cmap=cmap), ax=list(axes), label="mode probability",
                  fraction=0.02, pad=0.01)  # fmt: skip
     fig.legend(
-        handles=_legend_handles(scene, any_proxies, predicted=True),
+        handles=_legend_handles(scene, any_proxies, predicted=True, heatmap=bool(heatmaps)),
         loc="lower center",
         ncol=6,
         fontsize=7,

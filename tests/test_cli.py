@@ -132,3 +132,44 @@ def test_mode_matching_choices_are_the_library_ones() -> None:
         if a.dest == "mode_matching"
     )
     assert tuple(distill.choices) == MODE_MATCHINGS
+
+
+def test_densetnt_distils_from_the_cache_evaluates_both_objectives_and_plots_its_heat_map(
+    tmp_path: Path, capsys: pytest.CaptureFixture
+) -> None:
+    import json
+
+    data = "synthetic:scenes=4"
+    small = ["--model-kwargs", '{"hidden_dim": 32, "optimiser_steps": 20, "restarts": 4}']
+    common = ["--backbone", "densetnt", "--data", data, *FAST, *small]
+    common += ["--cache-dir", str(tmp_path / "cache")]
+    teacher = tmp_path / "teacher" / "last.pt"
+    assert main(["train", *common, "--input", "map", "--out", str(teacher.parent)]) == 0
+    args = ["distill", *common, "--teacher", str(teacher), "--cache-teacher"]
+    assert main([*args, "--out", str(tmp_path / "fokd")]) == 0
+    (cache,) = (tmp_path / "cache" / "teacher").glob("*.pt")
+    stored = torch.load(cache, weights_only=True)
+    assert stored["goal_top_n"] == 100 and stored["goals"]["scene"].tolist() == sorted(
+        stored["goals"]["scene"].tolist()
+    )
+    log = [json.loads(x) for x in (tmp_path / "fokd" / "log.jsonl").read_text().splitlines()]
+    assert any(row.get("train/okd", 0) > 0 for row in log), log
+    capsys.readouterr()
+    rows = {}
+    for objective in ("miss_rate", "min_fde"):
+        ev = ["eval", "--data", data, "--ckpt", str(teacher), "--json", "--quiet"]
+        assert (
+            main([*ev, "--cache-dir", str(tmp_path / "cache"), "--goal-objective", objective]) == 0
+        )
+        rows.update(json.loads(capsys.readouterr().out))
+    assert set(rows) == {"teacher/last.pt (miss_rate goals)", "teacher/last.pt (min_fde goals)"}
+    assert rows["teacher/last.pt (miss_rate goals)"] != rows["teacher/last.pt (min_fde goals)"]
+    bad = ["eval", "--data", data, "--ckpt", str(teacher), "--goal-objective", "brier"]
+    assert "--goal-objective must be one of miss_rate, min_fde, got 'brier'" in fails(bad, capsys)
+    student = tmp_path / "fokd" / "last.pt"
+    wrong = ["eval", "--data", data, "--ckpt", str(student), "--goal-objective", "min_fde"]
+    assert "no --ckpt is one" in fails(wrong, capsys)
+    png = tmp_path / "pred.png"
+    plot = ["plot", "predictions", data, "--ckpt", str(teacher), "--ckpt", str(student)]
+    assert main([*plot, "--out", str(png)]) == 0
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"

@@ -60,3 +60,50 @@ def test_plots_write_images_with_legends(tmp_path: Path) -> None:
     assert any(t.startswith("FOKD\nminADE") for t in pred_texts)
     with pytest.raises(ValueError, match="is a folder"):
         plot_scene(scene, tmp_path)
+
+
+def test_a_goal_heat_map_is_drawn_under_the_modes_of_its_panel(tmp_path: Path) -> None:
+    import matplotlib.pyplot as plt
+
+    from fokd_pyg.viz import HEATMAP_LABEL
+
+    scene = _scene()
+    truth = scene.positions[scene.focal, scene.num_obs :]
+    modes = truth[None] + np.linspace(-2, 2, 6)[:, None, None]
+    prob = np.full(6, 1 / 6)
+    goals = truth[-1] + np.stack(np.meshgrid(np.arange(-5, 5), np.arange(-5, 5)), -1).reshape(-1, 2)
+    heat = np.full(100, 1e-6)
+    heat[:40] = 1.0  # 40 drawn, 60 below the 1e-3 floor
+    layers: list = []
+    real_save = plt.Figure.savefig
+
+    def keep(fig, *args, **kwargs):  # noqa: ANN001, ANN202
+        layers.extend(
+            (ax.get_title().split("\n")[0], c)
+            for ax in fig.axes
+            for c in ax.collections
+            if c.get_gid() == HEATMAP_LABEL
+        )
+        layers.append([t.get_text() for leg in fig.legends for t in leg.get_texts()])
+        return real_save(fig, *args, **kwargs)
+
+    plt.Figure.savefig = keep  # type: ignore[method-assign]
+    try:
+        out = plot_predictions(
+            scene,
+            {"teacher": (modes, prob), "FOKD": (modes, prob)},
+            tmp_path / "heat.png",
+            heatmaps={"teacher": (goals, heat / heat.sum())},
+        )
+    finally:
+        plt.Figure.savefig = real_save  # type: ignore[method-assign]
+    assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    *drawn, legend = layers
+    assert [name for name, _ in drawn] == ["teacher"]  # the teacher's panel only
+    layer = drawn[0][1]
+    assert len(layer.get_offsets()) == 40 and layer.get_zorder() < 6  # under the modes
+    assert f"{HEATMAP_LABEL} (goals)" in legend
+    with pytest.raises(ValueError, match=r"heat maps of \['student'\] have no predictions"):
+        plot_predictions(scene, {"teacher": (modes, prob)}, tmp_path / "x.png",
+                         heatmaps={"student": (goals, heat)})  # fmt: skip
+    assert not (tmp_path / "x.png").exists()

@@ -168,6 +168,20 @@ class DenseTNT(nn.Module):
     def requires_map(self) -> bool:
         return True
 
+    def set_objective(self, objective: str) -> None:
+        """Choose the evaluation goal sets by ``objective`` from now on: ``"miss_rate"``
+        (the expected miss rate) or ``"min_fde"`` (the expected minFDE); the weights are
+        unchanged (``fokd eval --goal-objective``).
+
+        Raises:
+            ValueError: naming the objectives, for any other value.
+        """
+        if objective not in OBJECTIVES:
+            raise ValueError(
+                f"goal objective must be one of {', '.join(OBJECTIVES)}, got {objective!r}"
+            )
+        self.objective = objective
+
     # ------------------------------------------------------------------ decoding
     def _check(self, data: HeteroData) -> None:
         agent = data["agent"]

@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import inspect
+from collections.abc import Callable
+
 import torch
 from torch import Tensor, nn
 from torch_geometric.data import HeteroData
@@ -135,14 +138,29 @@ class DenseTNTBackbone:
     """Registry entry of ``densetnt``: ``DenseTNTBackbone(map_source="lane", ...)`` is a
     :class:`DenseTNT` teacher, ``map_source="proxy"`` a :class:`MaplessDenseTNT`
     student (the two differ in output law and decoder, so they are two classes); the
-    class attributes are the ones the registry reads without building."""
+    class attributes are the ones the registry reads without building. Arguments of the
+    other class only (the teacher's goal decoding, e.g. ``optimiser_steps``; the
+    student's ``min_scale``, ``dropout``, ``train_agents``) are dropped, so that a student
+    can be built from its teacher's ``model_kwargs``; an argument of neither is an error."""
 
     paper_schedules = PAPER_SCHEDULES
     recipes = RECIPES
 
     def __new__(cls, map_source: str = "lane", **kwargs: object) -> nn.Module:  # type: ignore[misc]
         if map_source == "lane":
-            return DenseTNT(map_source, **kwargs)  # type: ignore[arg-type]
+            kept = {k: v for k, v in kwargs.items() if k not in _STUDENT_ONLY}
+            return DenseTNT(map_source, **kept)  # type: ignore[arg-type]
         if map_source == "proxy":
-            return MaplessDenseTNT(map_source, **kwargs)  # type: ignore[arg-type]
+            kept = {k: v for k, v in kwargs.items() if k not in _TEACHER_ONLY}
+            return MaplessDenseTNT(map_source, **kept)  # type: ignore[arg-type]
         raise ValueError(f"map_source must be 'lane' or 'proxy', got {map_source!r}")
+
+
+def _arguments(model: Callable[..., nn.Module]) -> set[str]:
+    return set(inspect.signature(model).parameters) - {"map_source"}
+
+
+#: Arguments of one model that the other has not (a student inherits its teacher's
+#: ``model_kwargs``: the goal decoding's settings mean nothing to it, and the reverse).
+_TEACHER_ONLY = _arguments(DenseTNT) - _arguments(MaplessDenseTNT)
+_STUDENT_ONLY = _arguments(MaplessDenseTNT) - _arguments(DenseTNT)

@@ -8,7 +8,9 @@ import math
 
 import pytest
 import torch
+from torch import Tensor
 from torch_geometric.data import Batch
+from torch_geometric.loader import DataLoader
 
 from fokd_pyg.distill.goal_heatmap import (
     GoalHeatmapDistillation,
@@ -17,6 +19,8 @@ from fokd_pyg.distill.goal_heatmap import (
 )
 from fokd_pyg.graph import SceneGraph
 from fokd_pyg.nn.densetnt import DenseTNT
+from fokd_pyg.nn.densetnt.goal_set import cell_samples, goal_set_value
+from fokd_pyg.nn.densetnt.model import OBJECTIVES
 from fokd_pyg.nn.frames import rotate_into
 from fokd_pyg.nn.taps import TapRecorder
 
@@ -177,3 +181,59 @@ def test_a_scene_without_lanes_has_no_goals(graphs) -> None:
     with pytest.warns(GoalKDWarning, match="1 target agent"):
         kd = GoalHeatmapDistillation()(student_out, out)
     assert kd["loss"].item() == 0.0
+
+
+def _split_heat_map(goals: Tensor) -> Tensor:
+    """Log-probabilities ``[G]`` of a heat map that splits the two objectives: 0.3 on the
+    goal ``P`` farthest from the goals' mean; 0.7 shared by the 12 goals farthest from
+    ``P`` that are at least 3 m apart and more than 20 m from ``P`` (a 2 m disc holds at
+    most two of them, 0.117 < 0.3); nearly nothing elsewhere."""
+    far = int((goals - goals.mean(0)).norm(dim=-1).argmax())
+    probs = torch.full((goals.shape[0],), 1e-9)
+    spread: list[int] = []
+    for i in torch.argsort((goals - goals[far]).norm(dim=-1), descending=True).tolist():
+        if (goals[i] - goals[far]).norm() <= 20.0:
+            break
+        if all((goals[i] - goals[j]).norm() >= 3.0 for j in spread):
+            spread.append(i)
+        if len(spread) == 12:
+            break
+    assert len(spread) == 12
+    probs[spread] = 0.7 / len(spread)
+    probs[far] = 0.3
+    return (probs / probs.sum()).log()
+
+
+def test_the_two_goal_objectives_choose_different_goals(teacher: DenseTNT, graphs) -> None:
+    """With ``K = 1``: the miss-rate goal sits on ``P`` (30 % of the mass within 2 m, no
+    other 2 m disc holds as much); the expected-minFDE goal is pulled away from ``P`` by
+    the 70 % spread beyond 20 m; each is the better one by its own objective."""
+    torch.manual_seed(0)
+    # 64 restarts: one starts on P with near certainty (a restart starts on a random
+    # kept goal, and the miss-rate objective is flat far from the mass)
+    model = DenseTNT(num_modes=1, optimiser_steps=200, restarts=64).eval()
+    model.decoder.goal_log_prob = lambda goals, *rest: _split_heat_map(goals)  # type: ignore[method-assign]
+    single = next(iter(DataLoader([graphs[0]], batch_size=1)))
+    chosen = {}
+    for objective in ("miss_rate", "min_fde"):
+        model.set_objective(objective)
+        with torch.no_grad():
+            out = model(single)
+        agent = int(single["agent"].focal_index[0])
+        angle = out["goal_frame"][agent, 2]
+        end = out["loc"][agent, :, -1]  # [1, 2], the focal frame is its goal frame
+        chosen[objective] = rotate_into(end, torch.cos(angle)[None], torch.sin(angle)[None])
+    goals, lp = out["goal"], out["goal_log_prob"]
+    p_far = goals[lp.argmax()]
+    assert (chosen["miss_rate"] - p_far).norm() <= 2.0
+    assert (chosen["min_fde"] - p_far).norm() > 5.0
+    points, weights = cell_samples(goals, lp.exp())
+    value = {
+        (name, r): goal_set_value(goal[None], points, weights, r).item()
+        for name, goal in chosen.items()
+        for r in (OBJECTIVES["miss_rate"], OBJECTIVES["min_fde"])
+    }
+    assert value["miss_rate", 1.0] < value["min_fde", 1.0]  # fewer expected misses
+    assert value["min_fde", 0.0] < value["miss_rate", 0.0]  # lower expected minFDE
+    with pytest.raises(ValueError, match="goal objective must be one of miss_rate, min_fde"):
+        model.set_objective("brier")

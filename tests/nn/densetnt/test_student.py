@@ -40,6 +40,20 @@ def test_the_registry_builds_teacher_and_student() -> None:
         DenseTNT(map_source="proxy")
 
 
+def test_each_variant_drops_the_other_ones_arguments() -> None:
+    """A student is built from its teacher's model_kwargs (goal decoding settings
+    included), a teacher from a student's; an argument of neither is still an error."""
+    shared = {"hidden_dim": 32, "optimiser_steps": 7, "objective": "min_fde", "dropout": 0.1}
+    teacher = build_backbone("densetnt", "map", **shared)
+    student = build_backbone("densetnt", "mapless", **shared)
+    assert type(teacher) is DenseTNT and type(student) is MaplessDenseTNT
+    assert (teacher.hidden_dim, teacher.optimiser_steps, teacher.objective) == (32, 7, "min_fde")
+    dropouts = [m.p for m in student.modules() if isinstance(m, torch.nn.Dropout)]
+    assert student.hidden_dim == 32 and dropouts == [0.1]
+    with pytest.raises(TypeError, match="optimizer_steps"):
+        build_backbone("densetnt", "mapless", optimizer_steps=7)
+
+
 def test_student_outputs_and_taps(batch: Batch) -> None:
     torch.manual_seed(0)
     student = build_backbone("densetnt", "mapless")
