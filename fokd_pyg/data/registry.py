@@ -6,6 +6,7 @@ spec                source
 ``synthetic``       the procedural town; ``synthetic:scenes=200,seed=1,timing=av2``
 ``av1-mini:SPLIT``  Argoverse 1 mini, ``train``/``val`` or a path to its ``.npz``
 ``av1-csv:DIR``     raw Argoverse 1 forecasting CSVs (tracks only)
+``av1:DIR``         raw Argoverse 1 forecasting CSVs with lanes from the HD vector map
 ``av2:DIR``         Argoverse 2 scenario folders (parquet + map json)
 ``scenes:DIR``      a folder written by ``fokd data synth`` (a bare folder works too)
 ==================  ==========================================================
@@ -35,6 +36,7 @@ SOURCES: dict[str, tuple[str, str]] = {
     "synthetic": ("fokd_pyg.data.synthetic", "SyntheticTown"),
     "av1-mini": ("fokd_pyg.data.argoverse1", "Argoverse1Mini"),
     "av1-csv": ("fokd_pyg.data.argoverse1_csv", "Argoverse1CSV"),
+    "av1": ("fokd_pyg.data.argoverse1_raw", "Argoverse1"),
     "av2": ("fokd_pyg.data.argoverse2", "Argoverse2"),
     "scenes": ("fokd_pyg.data.scene_files", "SceneFiles"),
 }
@@ -45,6 +47,7 @@ LANES: dict[str, bool | None] = {
     "synthetic": True,
     "av1-mini": True,
     "av1-csv": False,
+    "av1": True,
     "av2": True,
     "scenes": None,
 }

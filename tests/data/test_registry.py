@@ -71,3 +71,14 @@ def test_a_spec_may_end_in_a_scene_range() -> None:
         check_source("synthetic:sed=1[:4]")  # the spec inside the range is checked too
     with pytest.raises(ValueError, match="are empty"):
         open_source("synthetic:scenes=10[8:2]")
+
+
+def test_av1_spec_opens_the_raw_csvs_with_their_hd_map() -> None:
+    from fokd_pyg.data.argoverse1_raw import Argoverse1
+
+    root = Path(__file__).parent / "fixtures" / "av1"
+    assert check_source(f"av1:{root}", needs_lanes=True) == f"av1:{root}"
+    source = open_source(f"av1:{root}")
+    assert isinstance(source, Argoverse1) and len(source) == 2
+    assert source[0].lane_start.shape[0] > 0  # lanes from the map, unlike av1-csv:
+    assert len(open_source(f"av1:{root}[1:]")) == 1
