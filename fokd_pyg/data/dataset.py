@@ -34,14 +34,15 @@ corrupt the cache.
 Building (``workers > 0``) runs a ``concurrent.futures`` process pool (a worker that
 dies raises instead of hanging), each worker building whole shards with its share of the
 CPUs as torch threads (CPUs // workers, at least 1), while the parent loads each finished
-shard. Workers start from a ``forkserver`` that has imported this module and the
-source's (``spawn`` where there is none): the server pays the torch import once per
-Python process, later pools start in milliseconds. The source must be picklable (it may
-drop big arrays in ``__getstate__`` and reload them); the parent's ``sys.path`` goes with
-it. Like every ``forkserver`` / ``spawn`` child, each worker first re-runs the main
-script as module ``__mp_main__``, so a script must keep its top-level code under ``if
-__name__ == "__main__":``; a dataset created by that re-run raises a ``RuntimeError``
-saying so (it would otherwise wait forever for the cache lock its parent holds).
+shard. Workers start from a ``forkserver`` (``spawn`` where there is none) that has
+imported this module, the source's and that of a source it wraps (``source.source``):
+the server pays the torch import once per Python process, later pools start in
+milliseconds. The source must be picklable (it may drop big arrays in ``__getstate__``
+and reload them); the parent's ``sys.path`` goes with it. Like every ``forkserver`` /
+``spawn`` child, each worker first re-runs the main script as module ``__mp_main__``, so
+a script must keep its top-level code under ``if __name__ == "__main__":``; a dataset
+created by that re-run raises a ``RuntimeError`` saying so (it would otherwise wait
+forever for the cache lock its parent holds).
 
 Not ``fork``: a forked child that enters an OpenMP region after the parent ran a
 multi-threaded torch op (here: ``min`` of a large shard tensor) hangs in libgomp unless
@@ -468,8 +469,14 @@ class SceneGraphDataset(Dataset):
             # Import torch & co and the source's module once, in the server. Not
             # "__main__": Python before 3.14 ignores it, and where it works the server
             # itself would run an unguarded main script.
-            preload = [__name__, type(self.source).__module__]
-            ctx.set_forkserver_preload([m for m in preload if m != "__main__"])
+            source: Any = self.source
+            preload = [__name__]
+            for _ in range(4):  # and the modules of sources wrapped in others (ranges)
+                preload.append(type(source).__module__)
+                source = getattr(source, "source", None)
+                if source is None:
+                    break
+            ctx.set_forkserver_preload([m for m in dict.fromkeys(preload) if m != "__main__"])
         state = {"source": self.source, "graph_kwargs": self.graph_kwargs}
         try:
             payload = pickle.dumps({**state, "folder": self.cache_dir, "tag": tag})
