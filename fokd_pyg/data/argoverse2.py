@@ -1,11 +1,15 @@
-"""Argoverse 2 motion-forecasting scenarios, read through the ``av2`` package (extra ``av2``).
+"""Argoverse 2 motion-forecasting scenarios as scenes.
 
 A scenario folder ``<id>/`` holds ``scenario_<id>.parquet`` (tracks) and
-``log_map_archive_<id>.json`` (its local vector map). The parquet is read with
-``av2.datasets.motion_forecasting.scenario_serialization.load_argoverse_scenario_parquet``
-and the map with ``av2.map.map_api.ArgoverseStaticMap.from_json``.
+``log_map_archive_<id>.json`` (its local vector map). By default both are read directly,
+the parquet with pyarrow and the map with :mod:`json`
+(:mod:`fokd_pyg.data.argoverse2_files`; its speed against ``av2``'s loaders is
+measured by ``benchmarks/bench_data.py --only av2``); ``reader="av2"`` reads them with ``av2``'s
+``scenario_serialization.load_argoverse_scenario_parquet`` and
+``map_api.ArgoverseStaticMap.from_json`` (extra ``av2``), the reference the direct
+reader is tested against: both give equal scenes, array for array.
 
-Agents (``N`` tracks, in the order av2 returns them, i.e. sorted by track id):
+Agents (``N`` tracks, sorted by track id, the order av2 returns them in):
 
 * ``positions [N, 110, 2]`` float64 city XY at each state's ``timestep``; ``valid`` where
   a state exists. ``num_obs = 50``, ``dt = 0.1``. A test-split scenario (50 steps) gets
@@ -14,14 +18,14 @@ Agents (``N`` tracks, in the order av2 returns them, i.e. sorted by track id):
   PEDESTRIAN, motorcyclist / cyclist -> CYCLIST, bus -> BUS, static / background /
   construction / riderless_bicycle -> STATIC, unknown -> UNKNOWN.
 * ``focal`` = the track whose id is ``focal_track_id``; ``av`` = the track ``"AV"``.
-* Track ids and categories (:class:`~av2.datasets.motion_forecasting.data_schema.TrackCategory`
-  codes, 0 fragment .. 3 focal) have no place in :class:`Scene`; :func:`load_scenario`
-  returns them beside the scene in an :class:`Av2Scenario`.
+* Track ids and categories (av2 ``TrackCategory`` codes, 0 fragment .. 3 focal) have no
+  place in :class:`Scene`; :func:`load_scenario` returns them beside the scene in an
+  :class:`Av2Scenario`.
 
 Lanes (every lane segment of the map, sorted by map id; ``lane_id`` = that index):
 
-* centreline from ``ArgoverseStaticMap.get_lane_segment_centerline`` (the average of the
-  left and right boundaries, each resampled to 10 points), cut into 9 segments
+* centreline: the average of the left and right boundaries, each resampled to 10 points
+  (as ``ArgoverseStaticMap.get_lane_segment_centerline``), cut into 9 segments
   ``lane_start`` / ``lane_vector``; all lane types (vehicle, bus, bike) are kept.
 * ``is_intersection`` from the map; ``traffic_control`` False (AV2 maps carry no
   traffic-control flag).
@@ -38,13 +42,13 @@ Lanes (every lane segment of the map, sorted by map id; ``lane_id`` = that index
 Bad input raises :class:`~fokd_pyg.scene.SceneError` naming the field, the scene
 (``f"av2-{id}"``) and the file: a parquet of the wrong schema (missing column or wrong
 column type), an empty one, unknown object types, NaN / infinite positions, a focal track
-that is missing or unobserved at step 49, a degenerate (zero-length) lane segment.
+that is missing or unobserved at step 49, a degenerate (zero-length) lane segment, a map
+json that cannot be read.
 """
 
 from __future__ import annotations
 
 import os
-from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -52,39 +56,34 @@ from typing import Any
 import numpy as np
 
 from fokd_pyg.data.argoverse1 import within_lane_edges
+from fokd_pyg.data.argoverse2_files import (
+    AV2_AGENT_TYPES,
+    ErrorFn,
+    LaneRecord,
+    check_parquet_schema,
+    read_map_lanes,
+    read_tracks,
+)
 from fokd_pyg.files import files_fingerprint
-from fokd_pyg.scene import AgentType, Scene, SceneError, TurnDirection
+from fokd_pyg.scene import Scene, SceneError, TurnDirection
 
-__all__ = ["AV2_AGENT_TYPES", "Argoverse2", "Av2Scenario", "load_scenario", "turn_direction"]
+__all__ = [
+    "AV2_AGENT_TYPES",
+    "READERS",
+    "Argoverse2",
+    "Av2Scenario",
+    "load_scenario",
+    "turn_direction",
+]
 
 NUM_OBS = 50
 NUM_STEPS = 110
 
-#: Builds the error for a field (the scene and the file are fixed).
-ErrorFn = Callable[[str, str], SceneError]
+#: ``reader`` values: the direct pyarrow / json reader, or av2's loaders (the reference).
+READERS = ("direct", "av2")
 
-#: av2 ``ObjectType`` value -> :class:`AgentType`.
-AV2_AGENT_TYPES: dict[str, AgentType] = {
-    "vehicle": AgentType.VEHICLE,
-    "pedestrian": AgentType.PEDESTRIAN,
-    **dict.fromkeys(("motorcyclist", "cyclist"), AgentType.CYCLIST),
-    "bus": AgentType.BUS,
-    **dict.fromkeys(
-        ("static", "background", "construction", "riderless_bicycle"), AgentType.STATIC
-    ),
-    "unknown": AgentType.UNKNOWN,
-}
-
-#: parquet column -> the kind of arrow type it must have.
-_SCHEMA: dict[str, str] = {
-    **dict.fromkeys(("observed",), "bool"),
-    **dict.fromkeys(("track_id", "object_type", "scenario_id", "focal_track_id", "city"), "string"),
-    **dict.fromkeys(("object_category", "timestep", "num_timestamps"), "integer"),
-    **dict.fromkeys(
-        ("position_x", "position_y", "heading", "velocity_x", "velocity_y"), "floating"
-    ),
-    **dict.fromkeys(("start_timestamp", "end_timestamp"), "number"),
-}
+#: av2 ``TrackCategory`` codes of the tracks the benchmark scores (scored, focal).
+SCORED_CATEGORIES = (2, 3)
 
 
 def _require_av2() -> None:
@@ -92,12 +91,9 @@ def _require_av2() -> None:
         import av2  # noqa: F401
     except ImportError as exc:
         raise ImportError(
-            "Argoverse 2 sources need the av2 package: pip install 'fokd-pyg[av2]'"
+            "reading Argoverse 2 with reader='av2' needs the av2 package: "
+            "pip install 'fokd-pyg[av2]' (the default reader='direct' does not)"
         ) from exc
-
-
-#: av2 ``TrackCategory`` codes of the tracks the benchmark scores (scored, focal).
-SCORED_CATEGORIES = (2, 3)
 
 
 @dataclass
@@ -131,6 +127,9 @@ def turn_direction(centerline: np.ndarray, threshold_deg: float = 30.0) -> TurnD
     return TurnDirection.NONE
 
 
+# --- through av2 (the reference) -----------------------------------------------------
+
+
 def _check_parquet(path: Path, error: ErrorFn) -> None:
     """Schema and row count of a scenario parquet, before av2 reads it."""
     import pyarrow as pa
@@ -141,27 +140,13 @@ def _check_parquet(path: Path, error: ErrorFn) -> None:
         rows = pq.read_metadata(path).num_rows
     except (OSError, pa.ArrowException) as exc:
         raise error("<file>", f"unreadable parquet ({type(exc).__name__}: {exc})") from exc
-    kinds = {
-        "bool": pa.types.is_boolean,
-        "string": lambda t: pa.types.is_string(t) or pa.types.is_large_string(t),
-        "integer": pa.types.is_integer,
-        "floating": pa.types.is_floating,
-        "number": lambda t: pa.types.is_integer(t) or pa.types.is_floating(t),
-    }
-    for name, kind in _SCHEMA.items():
-        if name not in schema.names:
-            raise error(name, f"missing column in the scenario parquet (has {schema.names})")
-        arrow_type = schema.field(name).type
-        if not kinds[kind](arrow_type):
-            raise error(name, f"expected a {kind} column, got {arrow_type}")
-    if rows == 0:
-        raise error("positions", "empty scene: the parquet has no track rows")
+    check_parquet_schema(schema, rows, error)
 
 
 def _tracks(
     scenario: Any, num_steps: int, error: ErrorFn
 ) -> tuple[dict[str, Any], list[str], np.ndarray]:
-    """Scene fields of the scenario's tracks, the track ids and ``[N]`` categories."""
+    """Scene fields of an av2 scenario's tracks, the track ids and ``[N]`` categories."""
     n = len(scenario.tracks)
     positions = np.zeros((n, num_steps, 2), np.float64)
     valid = np.zeros((n, num_steps), bool)
@@ -193,108 +178,42 @@ def _tracks(
     return arrays, ids, category
 
 
-def _cat(
-    parts: list[np.ndarray], empty: tuple[int, ...], dtype: Any = np.float64, axis: int = 0
-) -> np.ndarray:
-    return np.concatenate(parts, axis=axis) if parts else np.zeros(empty, dtype)
+def _av2_lane_records(avm: Any) -> list[LaneRecord]:
+    """The lane segments of an ``ArgoverseStaticMap``, sorted by map id."""
+    records = []
+    for map_id in sorted(avm.vector_lane_segments):
+        segment = avm.vector_lane_segments[map_id]
+        with np.errstate(invalid="ignore", divide="ignore"):
+            line = np.asarray(avm.get_lane_segment_centerline(int(map_id)), np.float64)[:, :2]
+        records.append(
+            LaneRecord(
+                map_id=int(map_id),
+                centerline=line,
+                is_intersection=bool(avm.lane_is_in_intersection(int(map_id))),
+                successors=tuple(int(s) for s in segment.successors),
+                left=None if segment.left_neighbor_id is None else int(segment.left_neighbor_id),
+                right=None if segment.right_neighbor_id is None else int(segment.right_neighbor_id),
+            )
+        )
+    return records
 
 
 def _lanes(avm: Any, threshold_deg: float, error: ErrorFn) -> tuple[dict[str, Any], np.ndarray]:
-    """Lane-segment arrays and lane-graph edges of a static map (see the module docstring)."""
-    map_ids = np.array(sorted(avm.vector_lane_segments), np.int64)
-    index = {int(m): k for k, m in enumerate(map_ids)}
-    starts, vectors, lane, inter, turn = [], [], [], [], []
-    offsets: list[int] = []
-    total = 0
-    for k, map_id in enumerate(map_ids):
-        with np.errstate(invalid="ignore", divide="ignore"):
-            line = np.asarray(avm.get_lane_segment_centerline(int(map_id)), np.float64)[:, :2]
-        vec = np.diff(line, axis=0)
-        if line.shape[0] < 2 or not np.isfinite(line).all() or (vec == 0).all(axis=1).any():
-            raise error(
-                "lane_vector",
-                f"lane segment {map_id} (lane {k}) has a zero-length or degenerate centreline",
-            )
-        offsets.append(total)
-        total += vec.shape[0]
-        starts.append(line[:-1])
-        vectors.append(vec)
-        lane.append(np.full(vec.shape[0], k, np.int64))
-        inter.append(np.full(vec.shape[0], bool(avm.lane_is_in_intersection(int(map_id)))))
-        turn.append(np.full(vec.shape[0], turn_direction(line, threshold_deg), np.int64))
-    lane_id, start, vector = _cat(lane, (0,), np.int64), _cat(starts, (0, 2)), _cat(vectors, (0, 2))
-    mid = start + 0.5 * vector
-
-    succ = [within_lane_edges(lane_id)["successor"]]
-    side: dict[str, list[np.ndarray]] = {"left": [], "right": []}
-    for k, map_id in enumerate(map_ids):
-        seg = np.arange(offsets[k], offsets[k] + vectors[k].shape[0])
-        segment = avm.vector_lane_segments[int(map_id)]
-        for nxt in segment.successors:
-            if int(nxt) in index:
-                succ.append(np.array([[seg[-1]], [offsets[index[int(nxt)]]]], np.int64))
-        for rel, other in (
-            ("left", segment.left_neighbor_id),
-            ("right", segment.right_neighbor_id),
-        ):
-            if other is None or int(other) not in index:
-                continue
-            j = index[int(other)]
-            cand = np.arange(offsets[j], offsets[j] + vectors[j].shape[0])
-            dist = np.linalg.norm(mid[seg, None] - mid[None, cand], axis=-1)
-            side[rel].append(np.stack([seg, cand[dist.argmin(axis=1)]]).astype(np.int64))
-    successor = np.concatenate(succ, axis=1)
-    edges = {"successor": successor, "predecessor": successor[::-1].copy()}
-    edges.update({rel: _cat(parts, (2, 0), np.int64, axis=1) for rel, parts in side.items()})
-    arrays = {
-        "lane_start": start,
-        "lane_vector": vector,
-        "lane_id": lane_id,
-        "is_intersection": _cat(inter, (0,), bool),
-        "turn_direction": _cat(turn, (0,), np.int64),
-        "traffic_control": np.zeros(total, bool),
-        "lane_edges": edges,
-    }
-    return arrays, map_ids
+    """Lane arrays and lane-graph edges of an av2 ``ArgoverseStaticMap``."""
+    return lane_arrays(_av2_lane_records(avm), threshold_deg, error)
 
 
-def load_scenario(
-    parquet: str | os.PathLike[str],
-    map_json: str | os.PathLike[str],
-    turn_threshold_deg: float = 30.0,
-    num_steps: int = NUM_STEPS,
-    num_obs: int = NUM_OBS,
-) -> Av2Scenario:
-    """Read one Argoverse 2 scenario and its map into a validated scene.
-
-    Args:
-        parquet: ``scenario_<id>.parquet``.
-        map_json: ``log_map_archive_<id>.json``.
-        turn_threshold_deg: heading change that makes a lane a left / right turn.
-        num_steps: steps of the scene (110 = 11 s at 10 Hz).
-        num_obs: observed steps.
-
-    Raises:
-        SceneError: naming the field, the scene and the file (parquet or map json).
-        ImportError: when av2 is not installed.
-    """
+def _read_av2(parquet: Path, map_json: Path, sid: str, num_steps: int) -> tuple[Any, ...]:
+    """``(tracks, ids, category, lane records, scenario id, city)`` through av2."""
     _require_av2()
     from av2.datasets.motion_forecasting.scenario_serialization import (
         load_argoverse_scenario_parquet,
     )
     from av2.map.map_api import ArgoverseStaticMap
 
-    parquet, map_json = Path(parquet), Path(map_json)
-    sid = "av2-" + parquet.stem.removeprefix("scenario_")
-
     def parquet_error(field_name: str, message: str) -> SceneError:
         return SceneError(sid, field_name, message, str(parquet))
 
-    def map_error(field_name: str, message: str) -> SceneError:
-        return SceneError(sid, field_name, message, str(map_json))
-
-    if not parquet.is_file():
-        raise parquet_error("<file>", "scenario parquet not found")
     _check_parquet(parquet, parquet_error)
     try:
         scenario = load_argoverse_scenario_parquet(parquet)
@@ -304,24 +223,178 @@ def load_scenario(
     except (KeyError, IndexError) as exc:
         raise parquet_error("<file>", f"av2 could not read the scenario: {exc!r}") from exc
     sid = f"av2-{scenario.scenario_id}"
-    tracks, ids, category = _tracks(scenario, num_steps, parquet_error)
-
+    tracks, ids, category = _tracks(
+        scenario, num_steps, lambda f, m: SceneError(sid, f, m, str(parquet))
+    )
     if not map_json.is_file():
-        raise map_error("<map>", "map json not found")
+        raise SceneError(sid, "<map>", "map json not found", str(map_json))
     try:
         avm = ArgoverseStaticMap.from_json(map_json)
     except (OSError, ValueError, KeyError, TypeError, IndexError) as exc:
-        raise map_error(
-            "<map>", f"av2 could not read the map ({type(exc).__name__}: {exc})"
-        ) from exc
-    lanes, map_ids = _lanes(avm, turn_threshold_deg, map_error)
+        message = f"av2 could not read the map ({type(exc).__name__}: {exc})"
+        raise SceneError(sid, "<map>", message, str(map_json)) from exc
+    return tracks, ids, category, _av2_lane_records(avm), sid, str(scenario.city_name)
 
+
+# --- direct --------------------------------------------------------------------------
+
+
+def _read_direct(parquet: Path, map_json: Path, sid: str, num_steps: int) -> tuple[Any, ...]:
+    """``(tracks, ids, category, lane records, scenario id, city)`` with pyarrow and json."""
+    read = read_tracks(parquet, num_steps, lambda f, m: SceneError(sid, f, m, str(parquet)))
+    sid = f"av2-{read.scenario_id}"
+    tracks = {
+        "positions": read.positions,
+        "valid": read.valid,
+        "agent_type": read.agent_type,
+        "focal": read.focal,
+        "av": read.av,
+    }
+    if not map_json.is_file():
+        raise SceneError(sid, "<map>", "map json not found", str(map_json))
+    records = read_map_lanes(map_json, lambda f, m: SceneError(sid, f, m, str(map_json)))
+    return tracks, read.track_ids, read.category, records, sid, read.city
+
+
+# --- lanes ---------------------------------------------------------------------------
+
+
+def _side_edges(
+    mid: np.ndarray, offsets: np.ndarray, counts: np.ndarray, pairs: list[tuple[int, int]]
+) -> np.ndarray:
+    """``[2, E]`` edges from every segment of lane ``k`` to the segment of lane ``j``
+    nearest to it (by midpoint ``mid [S, 2]``), for each pair ``(k, j)`` in order."""
+    if not pairs:
+        return np.zeros((2, 0), np.int64)
+    ks, js = (np.array(side, np.int64) for side in zip(*pairs))
+    width = int(counts[0])
+    if (counts == width).all():  # the usual case: one batched distance computation
+        lanes = mid.reshape(len(counts), width, 2)
+        dist = np.linalg.norm(lanes[ks][:, :, None] - lanes[js][:, None], axis=-1)
+        src = offsets[ks][:, None] + np.arange(width)
+        dst = offsets[js][:, None] + dist.argmin(axis=2)
+        return np.stack([src.reshape(-1), dst.reshape(-1)]).astype(np.int64)
+    parts = []
+    for k, j in pairs:
+        seg = np.arange(offsets[k], offsets[k] + counts[k])
+        cand = np.arange(offsets[j], offsets[j] + counts[j])
+        dist = np.linalg.norm(mid[seg, None] - mid[None, cand], axis=-1)
+        parts.append(np.stack([seg, cand[dist.argmin(axis=1)]]).astype(np.int64))
+    return np.concatenate(parts, axis=1)
+
+
+def lane_arrays(
+    records: list[LaneRecord], threshold_deg: float, error: ErrorFn
+) -> tuple[dict[str, Any], np.ndarray]:
+    """Scene lane arrays and lane-graph edges of lane records sorted by map id (see the
+    module docstring), and ``[L]`` the map id of each ``lane_id``.
+
+    Raises:
+        SceneError: for the first lane whose centreline has fewer than 2 points, a
+            non-finite point or a zero-length segment (field ``lane_vector``).
+    """
+    map_ids = np.array([r.map_id for r in records], np.int64)
+    lines = [r.centerline for r in records]
+    counts = np.array([line.shape[0] - 1 for line in lines], np.int64)
+    bad = set(np.flatnonzero(counts < 1).tolist())
+    if lines and not bad:
+        points = np.concatenate(lines)
+        lane_of_point = np.repeat(np.arange(len(lines)), counts + 1)
+        last = np.cumsum(counts + 1) - 1  # each lane's last point
+        is_start = np.ones(len(points), bool)
+        is_start[last] = False
+        start = points[is_start]
+        vector = np.diff(points, axis=0)[is_start[:-1]]
+        lane_id = lane_of_point[is_start]
+        bad.update(lane_of_point[~np.isfinite(points).all(axis=1)].tolist())
+        bad.update(lane_id[(vector == 0).all(axis=1)].tolist())
+    if bad:
+        k = min(bad)
+        message = f"lane segment {map_ids[k]} (lane {k}) has a zero-length or degenerate centreline"
+        raise error("lane_vector", message)
+    if not lines:
+        start, vector = np.zeros((0, 2)), np.zeros((0, 2))
+        lane_id = np.zeros(0, np.int64)
+    offsets = np.concatenate([[0], np.cumsum(counts)[:-1]]).astype(np.int64)
+    turn = [turn_direction(line, threshold_deg) for line in lines]
+
+    index = {int(m): k for k, m in enumerate(map_ids)}
+    cross = [
+        (int(offsets[k] + counts[k] - 1), int(offsets[index[nxt]]))
+        for k, record in enumerate(records)
+        for nxt in record.successors
+        if nxt in index
+    ]
+    successor = np.concatenate(
+        [within_lane_edges(lane_id)["successor"], np.array(cross, np.int64).reshape(-1, 2).T],
+        axis=1,
+    )
+    mid = start + 0.5 * vector
+    sides = {
+        rel: [
+            (k, index[other])
+            for k, record in enumerate(records)
+            if (other := getattr(record, rel)) is not None and other in index
+        ]
+        for rel in ("left", "right")
+    }
+    edges = {"successor": successor, "predecessor": successor[::-1].copy()}
+    edges.update({rel: _side_edges(mid, offsets, counts, pairs) for rel, pairs in sides.items()})
+    arrays = {
+        "lane_start": start,
+        "lane_vector": vector,
+        "lane_id": lane_id.astype(np.int64),
+        "is_intersection": np.repeat([r.is_intersection for r in records], counts).astype(bool),
+        "turn_direction": np.repeat(np.array(turn, np.int64), counts),
+        "traffic_control": np.zeros(len(start), bool),
+        "lane_edges": edges,
+    }
+    return arrays, map_ids
+
+
+# --- scenarios -----------------------------------------------------------------------
+
+
+def load_scenario(
+    parquet: str | os.PathLike[str],
+    map_json: str | os.PathLike[str],
+    turn_threshold_deg: float = 30.0,
+    num_steps: int = NUM_STEPS,
+    num_obs: int = NUM_OBS,
+    reader: str = "direct",
+) -> Av2Scenario:
+    """Read one Argoverse 2 scenario and its map into a validated scene.
+
+    Args:
+        parquet: ``scenario_<id>.parquet``.
+        map_json: ``log_map_archive_<id>.json``.
+        turn_threshold_deg: heading change that makes a lane a left / right turn.
+        num_steps: steps of the scene (110 = 11 s at 10 Hz).
+        num_obs: observed steps.
+        reader: ``"direct"`` (pyarrow and json) or ``"av2"`` (av2's loaders).
+
+    Raises:
+        SceneError: naming the field, the scene and the file (parquet or map json).
+        ImportError: for ``reader="av2"`` when av2 is not installed.
+        ValueError: for an unknown ``reader``.
+    """
+    if reader not in READERS:
+        raise ValueError(f"reader must be one of {READERS}, got {reader!r}")
+    parquet, map_json = Path(parquet), Path(map_json)
+    sid = "av2-" + parquet.stem.removeprefix("scenario_")
+    if not parquet.is_file():
+        raise SceneError(sid, "<file>", "scenario parquet not found", str(parquet))
+    read = _read_av2 if reader == "av2" else _read_direct
+    tracks, ids, category, records, sid, city = read(parquet, map_json, sid, num_steps)
+    lanes, map_ids = lane_arrays(
+        records, turn_threshold_deg, lambda f, m: SceneError(sid, f, m, str(map_json))
+    )
     scene = Scene(
         scene_id=sid,
         scored=np.isin(category, SCORED_CATEGORIES),
         num_obs=num_obs,
         dt=0.1,
-        city=str(scenario.city_name),
+        city=city,
         source=str(parquet),
         **tracks,
         **lanes,
@@ -336,10 +409,17 @@ class Argoverse2:
         root: a folder of scenario folders ``<id>/scenario_<id>.parquet`` (+ map json),
             or one scenario folder.
         turn_threshold_deg: heading change that makes a lane a left / right turn.
+        reader: ``"direct"`` (pyarrow and json, the default) or ``"av2"`` (av2's
+            loaders; both give equal scenes, so the cache key does not depend on it).
     """
 
-    def __init__(self, root: str | os.PathLike[str], turn_threshold_deg: float = 30.0) -> None:
-        _require_av2()
+    def __init__(
+        self, root: str | os.PathLike[str], turn_threshold_deg: float = 30.0, reader: str = "direct"
+    ) -> None:
+        if reader not in READERS:
+            raise ValueError(f"reader must be one of {READERS}, got {reader!r}")
+        if reader == "av2":
+            _require_av2()
         root_path = Path(root)
         if not root_path.is_dir():
             raise FileNotFoundError(f"Argoverse 2 folder not found: {root_path}")
@@ -351,6 +431,7 @@ class Argoverse2:
         self.root = root_path.resolve()
         self.files = [f.resolve() for f in files]
         self.turn_threshold_deg = turn_threshold_deg
+        self.reader = reader
         self.name = f"av2-{self.root.name}"
 
     @staticmethod
@@ -365,7 +446,9 @@ class Argoverse2:
     def scenario(self, index: int) -> Av2Scenario:
         """Scene ``index`` with its track ids, categories and map lane ids."""
         parquet = self.files[index]
-        return load_scenario(parquet, self.map_path(parquet), self.turn_threshold_deg)
+        return load_scenario(
+            parquet, self.map_path(parquet), self.turn_threshold_deg, reader=self.reader
+        )
 
     def __getitem__(self, index: int) -> Scene:
         return self.scenario(index).scene

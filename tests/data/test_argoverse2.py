@@ -1,7 +1,9 @@
-"""Tests for fokd_pyg.data.argoverse2 on the real Argoverse 2 scenario and broken copies."""
+"""Tests for fokd_pyg.data.argoverse2 and fokd_pyg.data.argoverse2_files on the real
+Argoverse 2 scenario and broken copies, with the direct reader and through av2."""
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 import shutil
@@ -11,7 +13,19 @@ from typing import Any
 import numpy as np
 import pytest
 
-from fokd_pyg.data.argoverse2 import Argoverse2, Av2Scenario, load_scenario, turn_direction
+from fokd_pyg.data.argoverse2 import (
+    Argoverse2,
+    Av2Scenario,
+    lane_arrays,
+    load_scenario,
+    turn_direction,
+)
+from fokd_pyg.data.argoverse2_files import (
+    midpoint_centerline,
+    read_map_lanes,
+    resample_polyline,
+    resample_polylines,
+)
 from fokd_pyg.data.registry import open_source
 from fokd_pyg.scene import AgentType, SceneError, TurnDirection
 
@@ -21,7 +35,6 @@ NEEDS_AV2 = "the av2 package is not installed: pip install 'fokd-pyg[av2]' to ru
 
 @pytest.fixture(scope="module")
 def scenario_dir(shared_data: Path) -> Path:
-    pytest.importorskip("av2", reason=NEEDS_AV2)
     folder = shared_data / "argoverse2" / "motion_forecasting" / SCENARIO
     if not (folder / f"scenario_{SCENARIO}.parquet").is_file():
         pytest.skip(f"{folder} has no scenario parquet: Argoverse 2 tests need it")
@@ -30,13 +43,27 @@ def scenario_dir(shared_data: Path) -> Path:
 
 @pytest.fixture(scope="module")
 def real(scenario_dir: Path) -> Av2Scenario:
+    """The real scenario through the default, direct reader."""
     return Argoverse2(scenario_dir.parent).scenario(0)
 
 
 @pytest.fixture(scope="module")
-def frame(scenario_dir: Path) -> Any:
-    import pandas as pd
+def reference(scenario_dir: Path) -> Av2Scenario:
+    """The real scenario through av2's loaders."""
+    pytest.importorskip("av2", reason=NEEDS_AV2)
+    return Argoverse2(scenario_dir.parent, reader="av2").scenario(0)
 
+
+@pytest.fixture(params=["direct", "av2"])
+def reader(request: pytest.FixtureRequest) -> str:
+    if request.param == "av2":
+        pytest.importorskip("av2", reason=NEEDS_AV2)
+    return str(request.param)
+
+
+@pytest.fixture(scope="module")
+def frame(scenario_dir: Path) -> Any:
+    pd = pytest.importorskip("pandas", reason="pandas writes the broken parquet copies")
     return pd.read_parquet(scenario_dir / f"scenario_{SCENARIO}.parquet")
 
 
@@ -46,9 +73,11 @@ def _copy(scenario_dir: Path, tmp_path: Path) -> tuple[Path, Path]:
     return folder / f"scenario_{SCENARIO}.parquet", folder / f"log_map_archive_{SCENARIO}.json"
 
 
-def _error(parquet: Path, map_json: Path, field: str, match: str, file: Path) -> SceneError:
+def _error(
+    parquet: Path, map_json: Path, field: str, match: str, file: Path, reader: str = "direct"
+) -> SceneError:
     with pytest.raises(SceneError, match=match) as info:
-        load_scenario(parquet, map_json)
+        load_scenario(parquet, map_json, reader=reader)
     err = info.value
     assert err.field == field and err.scene_id == f"av2-{SCENARIO}"
     assert str(file) in str(err) and repr(field) in str(err)
@@ -172,61 +201,171 @@ def test_folder_forms_registry_and_cache_key(scenario_dir: Path, tmp_path: Path)
         Argoverse2(tmp_path / "empty")
 
 
+# --- the direct reader against av2 ---------------------------------------------------
+
+
+def _assert_same_scene(direct: Any, reference: Any) -> None:
+    for field in dataclasses.fields(reference):
+        want, got = getattr(reference, field.name), getattr(direct, field.name)
+        if isinstance(want, np.ndarray):
+            assert got.dtype == want.dtype and got.shape == want.shape, field.name
+            np.testing.assert_array_equal(got, want, err_msg=field.name)
+        elif isinstance(want, dict):
+            assert got.keys() == want.keys(), field.name
+            for rel in want:
+                assert got[rel].dtype == want[rel].dtype, (field.name, rel)
+                np.testing.assert_array_equal(got[rel], want[rel], err_msg=f"{field.name} {rel}")
+        else:
+            assert got == want, field.name
+
+
+def test_direct_reader_equals_av2(real: Av2Scenario, reference: Av2Scenario) -> None:
+    """Every field of the scene, bit for bit, and the side information."""
+    _assert_same_scene(real.scene, reference.scene)
+    assert real.track_ids == reference.track_ids
+    np.testing.assert_array_equal(real.category, reference.category)
+    np.testing.assert_array_equal(real.map_lane_ids, reference.map_lane_ids)
+
+
+def test_direct_map_reader_equals_av2_on_the_sensor_log_maps(shared_data: Path) -> None:
+    """Larger maps (150-211 lane segments, boundaries of 2 to 49 points)."""
+    pytest.importorskip("av2", reason=NEEDS_AV2)
+    from av2.map.map_api import ArgoverseStaticMap
+
+    from fokd_pyg.data.argoverse2 import _av2_lane_records
+
+    files = sorted((shared_data / "argoverse2" / "sensor_logs").glob("*/map/log_map_archive_*"))
+    if not files:
+        pytest.skip("no Argoverse 2 sensor-log maps in the shared data")
+    for path in files:
+        direct = read_map_lanes(path, lambda f, m: SceneError("map", f, m))
+        reference = _av2_lane_records(ArgoverseStaticMap.from_json(path))
+        assert [r.map_id for r in direct] == [r.map_id for r in reference]
+        for got, want in zip(direct, reference):
+            np.testing.assert_array_equal(got.centerline, want.centerline, err_msg=str(path))
+            assert (got.successors, got.left, got.right, got.is_intersection) == (
+                want.successors,
+                want.left,
+                want.right,
+                want.is_intersection,
+            )
+
+
+def test_direct_reader_needs_no_av2(
+    scenario_dir: Path, monkeypatch: pytest.MonkeyPatch, real: Av2Scenario
+) -> None:
+    import sys
+
+    for name in [m for m in sys.modules if m == "av2" or m.startswith("av2.")]:
+        monkeypatch.delitem(sys.modules, name)
+    monkeypatch.setitem(sys.modules, "av2", None)  # `import av2` now fails
+    scene = Argoverse2(scenario_dir)[0]
+    _assert_same_scene(scene, real.scene)
+    with pytest.raises(ImportError, match="reader='av2' needs the av2 package"):
+        Argoverse2(scenario_dir, reader="av2")
+    with pytest.raises(ValueError, match="reader must be one of"):
+        Argoverse2(scenario_dir, reader="pandas")
+
+
+def test_batched_resampling_equals_one_at_a_time() -> None:
+    rng = np.random.default_rng(0)
+    lines = [np.cumsum(rng.normal(size=(n, 3)), axis=0) for n in (2, 3, 7, 19, 50)]
+    batched = resample_polylines(lines, 10)
+    for line, got in zip(lines, batched):
+        np.testing.assert_array_equal(got, resample_polyline(line, 10))
+        assert np.allclose(got[[0, -1]], line[[0, -1]])
+        steps = np.linalg.norm(np.diff(got, axis=0), axis=1)
+        assert steps.sum() <= np.linalg.norm(np.diff(line, axis=0), axis=1).sum() + 1e-9
+    straight = np.array([[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [10.0, 0.0, 0.0]])
+    np.testing.assert_allclose(resample_polyline(straight, 11)[:, 0], np.arange(11.0))
+    # a cul-de-sac: one boundary of a single point pairs it with each point of the other
+    tip, arc = np.array([[0.0, 0.0, 0.0]]), np.array([[2.0, 0, 0], [0, 2.0, 0], [-2.0, 0, 0]])
+    np.testing.assert_array_equal(midpoint_centerline(tip, arc), [[1, 0], [0, 1], [-1, 0]])
+
+
+def test_lane_arrays_of_lanes_of_different_lengths() -> None:
+    """The per-pair path of the side edges (lanes of unequal segment counts)."""
+    from fokd_pyg.data.argoverse2_files import LaneRecord
+
+    def lane(map_id: int, y: float, points: int, **kwargs: Any) -> LaneRecord:
+        line = np.stack([np.linspace(0.0, 10.0, points), np.full(points, y)], axis=1)
+        return LaneRecord(map_id, line, False, kwargs.get("succ", ()), kwargs.get("left"), None)
+
+    records = [lane(1, 0.0, 4, left=2, succ=(9,)), lane(2, 3.5, 3)]
+    arrays, map_ids = lane_arrays(records, 30.0, lambda f, m: SceneError("s", f, m))
+    assert map_ids.tolist() == [1, 2] and arrays["lane_id"].tolist() == [0, 0, 0, 1, 1]
+    # segment midpoints x: lane 0 at 1.67, 5, 8.33; lane 1 at 2.5, 7.5
+    np.testing.assert_array_equal(arrays["lane_edges"]["left"], [[0, 1, 2], [3, 3, 4]])
+    assert arrays["lane_edges"]["right"].shape == (2, 0)
+    np.testing.assert_array_equal(arrays["lane_edges"]["successor"], [[0, 1, 3], [1, 2, 4]])
+
+
 # --- bad input -----------------------------------------------------------------------
 
 
-def test_wrong_schema_parquet(scenario_dir: Path, tmp_path: Path) -> None:
+def test_wrong_schema_parquet(reader: str, scenario_dir: Path, tmp_path: Path) -> None:
     import pyarrow as pa
     import pyarrow.parquet as pq
 
     parquet, map_json = _copy(scenario_dir, tmp_path)
     pq.write_table(pa.table({"track_id": ["1"], "x": [1.0]}), parquet)
-    _error(parquet, map_json, "observed", "missing column", parquet)
+    _error(parquet, map_json, "observed", "missing column", parquet, reader=reader)
     table = pq.read_table(scenario_dir / parquet.name)
     i = table.schema.get_field_index("timestep")
     table = table.set_column(i, "timestep", pa.compute.cast(table["timestep"], pa.string()))
     pq.write_table(table, parquet)
-    _error(parquet, map_json, "timestep", "expected a integer column, got string", parquet)
+    _error(
+        parquet,
+        map_json,
+        "timestep",
+        "expected a integer column, got string",
+        parquet,
+        reader=reader,
+    )
     parquet.write_bytes(b"not a parquet file")
-    _error(parquet, map_json, "<file>", "unreadable parquet", parquet)
+    _error(parquet, map_json, "<file>", "unreadable parquet", parquet, reader=reader)
 
 
-def test_empty_parquet(scenario_dir: Path, tmp_path: Path, frame: Any) -> None:
+def test_empty_parquet(reader: str, scenario_dir: Path, tmp_path: Path, frame: Any) -> None:
     parquet, map_json = _copy(scenario_dir, tmp_path)
     frame.iloc[:0].to_parquet(parquet)
-    _error(parquet, map_json, "positions", "empty scene", parquet)
+    _error(parquet, map_json, "positions", "empty scene", parquet, reader=reader)
 
 
 @pytest.mark.parametrize("value", [np.nan, np.inf])
-def test_non_finite_position(scenario_dir: Path, tmp_path: Path, frame: Any, value: float) -> None:
+def test_non_finite_position(
+    reader: str, scenario_dir: Path, tmp_path: Path, frame: Any, value: float
+) -> None:
     parquet, map_json = _copy(scenario_dir, tmp_path)
     bad = frame.copy()
     bad.loc[(bad.track_id == "138951") & (bad.timestep == 10), "position_x"] = value
     bad.to_parquet(parquet)
-    err = _error(parquet, map_json, "positions", "non-finite", parquet)
+    err = _error(parquet, map_json, "positions", "non-finite", parquet, reader=reader)
     focal = sorted(frame.track_id.unique()).index("138951")
     assert f"agent {focal}, step 10" in str(err)
 
 
-def test_focal_unobserved_or_missing(scenario_dir: Path, tmp_path: Path, frame: Any) -> None:
+def test_focal_unobserved_or_missing(
+    reader: str, scenario_dir: Path, tmp_path: Path, frame: Any
+) -> None:
     parquet, map_json = _copy(scenario_dir, tmp_path)
     frame[~((frame.track_id == "138951") & (frame.timestep == 49))].to_parquet(parquet)
-    _error(parquet, map_json, "focal", "current step 49", parquet)
+    _error(parquet, map_json, "focal", "current step 49", parquet, reader=reader)
     bad = frame.copy()
     bad["focal_track_id"] = "no-such-track"
     bad.to_parquet(parquet)
-    _error(parquet, map_json, "focal_track_id", "no-such-track", parquet)
+    _error(parquet, map_json, "focal_track_id", "no-such-track", parquet, reader=reader)
 
 
-def test_unknown_object_type(scenario_dir: Path, tmp_path: Path, frame: Any) -> None:
+def test_unknown_object_type(reader: str, scenario_dir: Path, tmp_path: Path, frame: Any) -> None:
     parquet, map_json = _copy(scenario_dir, tmp_path)
     bad = frame.copy()
     bad.loc[bad.track_id == "138951", "object_type"] = "spaceship"
     bad.to_parquet(parquet)
-    _error(parquet, map_json, "object_type", "spaceship", parquet)
+    _error(parquet, map_json, "object_type", "spaceship", parquet, reader=reader)
 
 
-def test_zero_length_lane(scenario_dir: Path, tmp_path: Path) -> None:
+def test_zero_length_lane(reader: str, scenario_dir: Path, tmp_path: Path) -> None:
     parquet, map_json = _copy(scenario_dir, tmp_path)
     data = json.loads(map_json.read_text())
     map_id, lane = next(iter(data["lane_segments"].items()))
@@ -234,12 +373,55 @@ def test_zero_length_lane(scenario_dir: Path, tmp_path: Path) -> None:
     lane["left_lane_boundary"] = [point, dict(point)]
     lane["right_lane_boundary"] = [point, dict(point)]
     map_json.write_text(json.dumps(data))
-    _error(parquet, map_json, "lane_vector", f"lane segment {map_id}", map_json)
+    _error(parquet, map_json, "lane_vector", f"lane segment {map_id}", map_json, reader=reader)
 
 
-def test_missing_or_broken_map(scenario_dir: Path, tmp_path: Path) -> None:
+def test_missing_or_broken_map(reader: str, scenario_dir: Path, tmp_path: Path) -> None:
     parquet, map_json = _copy(scenario_dir, tmp_path)
     map_json.write_text('{"lane_segments": ')
-    _error(parquet, map_json, "<map>", "could not read the map", map_json)
+    _error(parquet, map_json, "<map>", "could not read the map", map_json, reader=reader)
     map_json.unlink()
-    _error(parquet, map_json, "<map>", "not found", map_json)
+    _error(parquet, map_json, "<map>", "not found", map_json, reader=reader)
+
+
+def test_bad_steps_and_categories(
+    reader: str, scenario_dir: Path, tmp_path: Path, frame: Any
+) -> None:
+    parquet, map_json = _copy(scenario_dir, tmp_path)
+    pd = pytest.importorskip("pandas")
+    twice = frame[(frame.track_id == "138951") & (frame.timestep == 20)]
+    pd.concat([frame, twice]).to_parquet(parquet)
+    _error(parquet, map_json, "timestep", "track 138951: two states at step 20", parquet, reader)
+    bad = frame.copy()
+    bad.loc[(bad.track_id == "138951") & (bad.timestep == 20), "timestep"] = 110
+    bad.to_parquet(parquet)
+    _error(
+        parquet, map_json, "timestep", r"track 138951: step 110 not in \[0, 110\)", parquet, reader
+    )
+    bad = frame.copy()
+    bad.loc[bad.track_id == "138951", "object_category"] = 7
+    bad.to_parquet(parquet)
+    _error(parquet, map_json, "object_category", "7", parquet, reader)
+
+
+def test_map_without_its_keys(scenario_dir: Path, tmp_path: Path) -> None:
+    parquet, map_json = _copy(scenario_dir, tmp_path)
+    data = json.loads(map_json.read_text())
+    next(iter(data["lane_segments"].values())).pop("right_lane_boundary")
+    map_json.write_text(json.dumps(data))
+    _error(parquet, map_json, "<map>", "could not read the map .*right_lane_boundary", map_json)
+    map_json.write_text(json.dumps({"drivable_areas": {}}))
+    _error(parquet, map_json, "<map>", "could not read the map .*lane_segments", map_json)
+
+
+def test_null_values_are_named(scenario_dir: Path, tmp_path: Path) -> None:
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    parquet, map_json = _copy(scenario_dir, tmp_path)
+    table = pq.read_table(scenario_dir / parquet.name)
+    ids = table["track_id"].to_pylist()
+    ids[5] = None
+    table = table.set_column(table.schema.get_field_index("track_id"), "track_id", pa.array(ids))
+    pq.write_table(table, parquet)
+    _error(parquet, map_json, "track_id", "1 rows without a value", parquet)
