@@ -33,7 +33,7 @@ import torch.nn.functional as F
 from torch import Tensor, nn
 from torch_geometric.nn.conv import MessagePassing
 
-from fokd_pyg.nn.lanegcn.layers import LinearNorm, PointEmbed
+from fokd_pyg.nn.lanegcn.layers import LinearNorm, PointEmbed, RowNorm
 
 __all__ = ["A2A", "A2M", "FusionAttention", "FusionBlock", "M2A", "empty_context", "radius_edges"]
 
@@ -107,7 +107,7 @@ class FusionAttention(MessagePassing):
         self.msg_in = LinearNorm(3 * context_dim, dim)
         self.msg_out = nn.Linear(dim, dim, bias=False)
         self.self_lin = nn.Linear(dim, dim, bias=False)
-        self.norm = nn.GroupNorm(1, dim)
+        self.norm = RowNorm(dim)
         self.out = LinearNorm(dim, dim, act=False)
 
     def forward(

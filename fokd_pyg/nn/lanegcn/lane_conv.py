@@ -21,7 +21,7 @@ import torch.nn.functional as F
 from torch import Tensor, nn
 from torch_geometric.nn import RGCNConv
 
-from fokd_pyg.nn.lanegcn.layers import LinearNorm, PointEmbed
+from fokd_pyg.nn.lanegcn.layers import LinearNorm, PointEmbed, RowNorm
 
 __all__ = ["LaneConvLayer", "LaneConvStack", "MapNet"]
 
@@ -37,7 +37,7 @@ class LaneConvLayer(nn.Module):
     def __init__(self, dim: int, num_relations: int) -> None:
         super().__init__()
         self.conv = RGCNConv(dim, dim, num_relations=num_relations, aggr="add", bias=False)
-        self.norm = nn.GroupNorm(1, dim)
+        self.norm = RowNorm(dim)
         self.out = LinearNorm(dim, dim, act=False)
 
     def forward(self, x: Tensor, edge_index: Tensor, edge_type: Tensor) -> Tensor:

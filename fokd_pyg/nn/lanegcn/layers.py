@@ -2,7 +2,7 @@
 
 Every normalisation of LaneGCN is a one-group ``GroupNorm``: it normalises each row
 (``[M, n]`` input) or each sequence (``[M, n, T]`` input) over all its channels, so a row's
-output never depends on the other rows of a batch.
+output never depends on the other rows of a batch. On rows it is :class:`RowNorm`.
 """
 
 from __future__ import annotations
@@ -10,7 +10,31 @@ from __future__ import annotations
 import torch.nn.functional as F
 from torch import Tensor, nn
 
-__all__ = ["ConvNorm1d", "LinearNorm", "LinearRes", "PointEmbed", "ResBlock1d"]
+__all__ = ["ConvNorm1d", "LinearNorm", "LinearRes", "PointEmbed", "ResBlock1d", "RowNorm"]
+
+
+class RowNorm(nn.GroupNorm):
+    """``GroupNorm(1, dim)`` of rows ``[M, dim] -> [M, dim]``, computed as a layer norm.
+
+    On a 2-D input a one-group ``GroupNorm`` normalises each row over its ``dim``
+    features (biased variance, ``eps`` inside the square root) and applies a
+    per-feature affine: that is ``F.layer_norm`` over the last axis, PyTorch's kernel
+    for exactly this case, which computes it here (what that changes in speed is
+    measured by ``benchmarks/lanegcn_vs_official.py``). Parameters, ``state_dict`` and
+    ``isinstance(..., nn.GroupNorm)`` stay those of LaneGCN's ``GroupNorm``; any other
+    input shape goes to ``GroupNorm`` itself.
+
+    Args:
+        dim: Features ``dim``.
+    """
+
+    def __init__(self, dim: int) -> None:
+        super().__init__(1, dim)
+
+    def forward(self, x: Tensor) -> Tensor:
+        if x.dim() == 2:
+            return F.layer_norm(x, (self.num_channels,), self.weight, self.bias, self.eps)
+        return super().forward(x)
 
 
 class LinearNorm(nn.Module):
@@ -25,7 +49,7 @@ class LinearNorm(nn.Module):
     def __init__(self, in_dim: int, out_dim: int, act: bool = True) -> None:
         super().__init__()
         self.linear = nn.Linear(in_dim, out_dim, bias=False)
-        self.norm = nn.GroupNorm(1, out_dim)
+        self.norm = RowNorm(out_dim)
         self.act = act
 
     def forward(self, x: Tensor) -> Tensor:
@@ -43,9 +67,9 @@ class LinearRes(nn.Module):
     def __init__(self, dim: int) -> None:
         super().__init__()
         self.linear1 = nn.Linear(dim, dim, bias=False)
-        self.norm1 = nn.GroupNorm(1, dim)
+        self.norm1 = RowNorm(dim)
         self.linear2 = nn.Linear(dim, dim, bias=False)
-        self.norm2 = nn.GroupNorm(1, dim)
+        self.norm2 = RowNorm(dim)
 
     def forward(self, x: Tensor) -> Tensor:
         out = F.relu(self.norm1(self.linear1(x)))

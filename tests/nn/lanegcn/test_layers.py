@@ -4,7 +4,14 @@ from __future__ import annotations
 
 import torch
 
-from fokd_pyg.nn.lanegcn.layers import ConvNorm1d, LinearNorm, LinearRes, PointEmbed, ResBlock1d
+from fokd_pyg.nn.lanegcn.layers import (
+    ConvNorm1d,
+    LinearNorm,
+    LinearRes,
+    PointEmbed,
+    ResBlock1d,
+    RowNorm,
+)
 
 
 def _row_norm(x: torch.Tensor) -> torch.Tensor:
@@ -59,3 +66,21 @@ def test_conv_norm_and_point_embed() -> None:
     v = torch.randn(9, 2)
     assert embed(v).shape == (9, 6) and bool((embed(v) >= 0).all())
     assert sum(p.numel() for p in PointEmbed(128, act=False).parameters()) == 17_024
+
+
+def test_row_norm_is_group_norm_with_one_group() -> None:
+    torch.manual_seed(0)
+    ref, norm = torch.nn.GroupNorm(1, 16), RowNorm(16)
+    with torch.no_grad():
+        ref.weight.uniform_(0.5, 1.5)
+        ref.bias.normal_()
+    norm.load_state_dict(ref.state_dict())
+    assert list(norm.state_dict()) == ["weight", "bias"]
+    for shape in ((7, 16), (5, 16, 4)):  # rows (layer norm) and sequences (GroupNorm)
+        x = (torch.randn(shape) * 3 + 1).requires_grad_()
+        out, expected = norm(x), ref(x)
+        assert torch.allclose(out, expected, atol=1e-5), shape
+        grads = torch.autograd.grad(out.square().sum(), [x, norm.weight, norm.bias])
+        refs = torch.autograd.grad(expected.square().sum(), [x, ref.weight, ref.bias])
+        for g, r in zip(grads, refs, strict=True):
+            assert torch.allclose(g, r, atol=1e-4), shape
