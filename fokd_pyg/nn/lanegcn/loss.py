@@ -1,8 +1,9 @@
 """LaneGCN's training loss: smooth-L1 regression of the best mode, max-margin scores.
 
 For ``N`` agents, ``K`` modes and ``T`` steps (``loc [N, K, T, 2]``, scores
-``pi [N, K]``, targets ``y [N, T, 2]``, ``valid [N, T]``), over the agents with at least
-one valid step:
+``pi [N, K]``, targets ``y [N, T, 2]``, ``valid [N, T]``), over the agents with a valid
+step after the first (LaneGCN keeps an agent when ``max_t(valid_t + 0.1 t / T) > 1``, so
+one seen only at the first future step is left out):
 
 1. the best mode ``k*`` is the one whose position at the agent's *last valid step*
    lies closest to the target there (distance ``d_k``);
@@ -39,14 +40,15 @@ def last_step_mode(loc: Tensor, y: Tensor, valid: Tensor) -> tuple[Tensor, Tenso
         loc: ``[N, K, T, 2]``; ``y [N, T, 2]``; ``valid [N, T]`` bool.
 
     Returns:
-        ``(has [N] bool, best [N'], dist [N', K])`` for the ``N'`` agents with a valid step:
-        ``has`` marks them, ``dist`` is every mode's distance at their last valid step.
+        ``(has [N] bool, best [N'], dist [N', K])`` for the ``N'`` agents with a valid step
+        after the first (module docstring): ``has`` marks them, ``dist`` is every mode's
+        distance at their last valid step.
     """
     n, _, t = check_modes_and_target(loc, y, ("loc", "y"))
     if valid.shape != (n, t) or valid.dtype != torch.bool:
         raise ValueError(f"valid must be bool [{n}, {t}], got {valid.dtype} {list(valid.shape)}")
     steps = torch.arange(t, device=loc.device)
-    has = valid.any(dim=1)
+    has = valid[:, 1:].any(dim=1)
     last = torch.where(valid, steps, -1).amax(dim=1)[has]
     rows = torch.arange(int(has.sum()), device=loc.device)
     at_last = loc[has][rows, :, last]  # [N', K, 2]

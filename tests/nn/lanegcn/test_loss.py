@@ -61,3 +61,15 @@ def test_no_valid_step_gives_a_connected_zero() -> None:
     assert out["loss"].item() == 0.0
     out["loss"].backward()
     assert loc.grad is not None and pi.grad is not None
+
+
+def test_an_agent_seen_only_at_the_first_future_step_is_left_out() -> None:
+    loc, pi, y, valid = _case([0.0, 0.1, 5.0])
+    loc, pi = loc.repeat(2, 1, 1, 1), pi.repeat(2, 1)
+    y, valid = y.repeat(2, 1, 1), valid.repeat(2, 1)
+    loc[1] += 3.0  # agent 1 is far off everywhere ...
+    valid[1, 1] = False  # ... but seen only at step 0, as LaneGCN drops it
+    ref = lanegcn_loss(*_case([0.0, 0.1, 5.0]))
+    out = lanegcn_loss(loc, pi, y, valid)
+    assert int(out["num_reg"]) == int(ref["num_reg"]) == 2
+    assert int(out["num_cls"]) == 1 and out["loss"].item() == pytest.approx(ref["loss"].item())

@@ -208,6 +208,8 @@ def test_loss_matches_the_official_pred_loss(official: types.SimpleNamespace) ->
     valid = torch.rand(n, t, generator=gen) > 0.2
     valid[0] = False
     valid[1, 10:] = False
+    valid[2, 1:] = False  # seen at the first future step only: LaneGCN leaves it out
+    valid[3, 0], valid[3, 2:] = False, False
     config = dict(official.config)
     ref = official.Loss(config)(
         {"cls": [pi], "reg": [loc]}, {"gt_preds": [y], "has_preds": [valid]}
