@@ -73,6 +73,7 @@ import re
 import sys
 import threading
 import time
+import types
 import warnings
 from collections.abc import Callable, Iterator
 from concurrent.futures import ProcessPoolExecutor, as_completed
@@ -182,6 +183,30 @@ def _reimported_main_script() -> str | None:
     return None
 
 
+def _preload_modules(source: Any) -> list[str]:
+    """Modules for the forkserver to import once, so that each worker need not: this one
+    (torch, PyG), the source's and those of the sources it wraps (``source.source``),
+    and the modules the main script imported names from.
+
+    Not ``"__main__"`` itself: Python before 3.14 ignores it, and where it works the
+    server would run the main script, an unguarded one included. Each worker still
+    re-runs the script, but its imports are then already done.
+    """
+    names = [__name__]
+    for _ in range(4):
+        names.append(type(source).__module__)
+        source = getattr(source, "source", None)
+        if source is None:
+            break
+    main = sys.modules.get("__main__")
+    for value in list(vars(main).values()) if main is not None else []:
+        name = value.__name__ if isinstance(value, types.ModuleType) else None
+        name = name or getattr(value, "__module__", None)
+        if isinstance(name, str) and name in sys.modules:
+            names.append(name)
+    return [n for n in dict.fromkeys(names) if n not in ("__main__", "__mp_main__", "builtins")]
+
+
 _WORKER: dict[str, Any] = {}
 
 
@@ -237,8 +262,11 @@ def _build_shard(
 
 
 def _worker_build(shard: dict[str, Any]) -> tuple[str, Any]:
+    """``("ok", (manifest entry, CPU seconds of this process building it))`` or the parts
+    of a :class:`SceneError`."""
+    start = time.process_time()
     try:
-        return "ok", _build_shard(shard=shard, **_WORKER)
+        return "ok", (_build_shard(shard=shard, **_WORKER), time.process_time() - start)
     except SceneError as exc:  # its constructor does not survive pickling: send the parts
         return "scene_error", (exc.scene_id, exc.field, str(exc), exc.source)
 
@@ -269,6 +297,14 @@ class SceneGraphDataset(Dataset):
             None (the default): map when the cache is larger than :func:`mmap_threshold`.
 
     ``ds[i]`` is the :class:`~fokd_pyg.graph.SceneGraph` of ``source[i]``.
+
+    Attributes:
+        build_report: None when every shard was read from the cache; else what this open
+            built: ``scenes``, ``shards``, ``workers``, ``wall_s`` (from the first shard
+            to the last one loaded), ``builder_cpu_s`` (CPU time of the processes that
+            built the shards, all their threads, summed: the workers, or this process
+            for ``workers=0``) and ``parent_cpu_s`` (this process, including loading the
+            shards).
     """
 
     def __init__(
@@ -308,6 +344,8 @@ class SceneGraphDataset(Dataset):
         self.cache_dir = Path(root).expanduser() / folder_name
         super().__init__(root=str(root), transform=transform, log=False)
         self._shards: list[DecodedShard] = []
+        self.build_report: dict[str, Any] | None = None
+        self._builder_cpu_s = 0.0
         self._where: list[tuple[int, int]] = []  # graph -> (shard, index in shard)
         with _cache_lock(self.cache_dir):
             self._open(workers, progress, shard_size)
@@ -366,7 +404,16 @@ class SceneGraphDataset(Dataset):
                     raise RuntimeError(f"shard {self.cache_dir / entry['file']} unreadable")
                 loaded[entry["file"]] = graphs
 
+            wall, cpu, self._builder_cpu_s = time.perf_counter(), time.process_time(), 0.0
             self._build(todo, workers, progress, load_built)
+            self.build_report = {
+                "scenes": sum(s["count"] for s in todo),
+                "shards": len(todo),
+                "workers": min(workers, len(todo)),
+                "wall_s": time.perf_counter() - wall,
+                "builder_cpu_s": self._builder_cpu_s,
+                "parent_cpu_s": time.process_time() - cpu,
+            }
             manifest["shards"] = [built.get(s["file"], s) for s in manifest["shards"]]
             self._cache_bytes = sum(int(s.get("bytes", 0)) for s in manifest["shards"])
             text = json.dumps({"format": SHARD_FORMAT, **manifest}, indent=1)
@@ -442,7 +489,10 @@ class SceneGraphDataset(Dataset):
             if workers == 0:
                 for shard in shards:
                     args = (self.source, self.graph_kwargs, self.cache_dir, tag, shard)
-                    on_built(_build_shard(*args, on_scene=lambda: bar.update(1)))
+                    start = time.process_time()
+                    entry = _build_shard(*args, on_scene=lambda: bar.update(1))
+                    self._builder_cpu_s += time.process_time() - start
+                    on_built(entry)
             else:
                 self._build_parallel(shards, workers, tag, bar, on_built)
         except BaseException:
@@ -466,17 +516,7 @@ class SceneGraphDataset(Dataset):
     ) -> None:
         ctx = mp.get_context(self.start_method)
         if self.start_method == "forkserver":
-            # Import torch & co and the source's module once, in the server. Not
-            # "__main__": Python before 3.14 ignores it, and where it works the server
-            # itself would run an unguarded main script.
-            source: Any = self.source
-            preload = [__name__]
-            for _ in range(4):  # and the modules of sources wrapped in others (ranges)
-                preload.append(type(source).__module__)
-                source = getattr(source, "source", None)
-                if source is None:
-                    break
-            ctx.set_forkserver_preload([m for m in dict.fromkeys(preload) if m != "__main__"])
+            ctx.set_forkserver_preload(_preload_modules(self.source))
         state = {"source": self.source, "graph_kwargs": self.graph_kwargs}
         try:
             payload = pickle.dumps({**state, "folder": self.cache_dir, "tag": tag})
@@ -492,8 +532,10 @@ class SceneGraphDataset(Dataset):
                     status, result = future.result()
                     if status == "scene_error":
                         raise _scene_error(*result)
-                    bar.update(result["count"])
-                    on_built(result)
+                    entry, cpu_s = result
+                    self._builder_cpu_s += cpu_s
+                    bar.update(entry["count"])
+                    on_built(entry)
             except BrokenProcessPool as exc:
                 raise RuntimeError(
                     f"a worker building {self.source.name} died: killed, out of memory, or it "

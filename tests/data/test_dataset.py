@@ -106,6 +106,12 @@ def test_graphs_equal_build_graph(
     for i in range(13):
         assert_same_graph(ds[i], build_graph(source[i], radius=8.0))
     assert_same_graph(ds[-1], build_graph(source[12], radius=8.0))
+    report = ds.build_report
+    assert report is not None
+    assert (report["scenes"], report["shards"], report["workers"]) == (13, 4, workers)
+    assert report["builder_cpu_s"] > 0 and report["wall_s"] > 0
+    reopened = open_ds(source, tmp_path / "c", graph_kwargs={"radius": 8.0})
+    assert reopened.build_report is None  # nothing built
 
 
 def test_parallel_build_writes_identical_shards(tmp_path: Path, scene_files: MakeFiles) -> None:
