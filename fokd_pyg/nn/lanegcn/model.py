@@ -13,7 +13,7 @@ from fokd_pyg.nn.frames import to_agent_frame
 from fokd_pyg.nn.lanegcn.actor_net import ActorInputs, ActorNet, actor_inputs
 from fokd_pyg.nn.lanegcn.attention import A2A, A2M, M2A, empty_context, radius_edges
 from fokd_pyg.nn.lanegcn.header import Header
-from fokd_pyg.nn.lanegcn.lane_conv import LaneConvStack, MapNet
+from fokd_pyg.nn.lanegcn.lane_conv import LaneConvStack, MapNet, relation_edges
 from fokd_pyg.nn.lanegcn.lane_graph import (
     check_lane_edges,
     lane_nodes,
@@ -201,7 +201,8 @@ class LaneGCN(nn.Module):
         check_lane_edges(data)
         lanes = lane_nodes(data)
         edge_index, edge_type = lane_relations(data, self.num_scales)
-        nodes = self.map_net(lanes.ctr, lanes.feat, edge_index, edge_type)
+        relations = relation_edges(edge_index, edge_type, self.m2m.num_relations)
+        nodes = self.map_net(lanes.ctr, lanes.feat, edge_index, edge_type, relations)
         batch, scenes = node_batch(data, "agent"), num_scenes(data)
         ok = inputs.current
         pos = inputs.position
@@ -210,7 +211,7 @@ class LaneGCN(nn.Module):
         )
         empty = empty_context(lanes.batch, batch, scenes, ok)
         nodes = self.a2m(nodes, lanes.meta, actors, lanes.ctr, pos, a2m, empty)
-        nodes = self.m2m(nodes, edge_index, edge_type)
+        nodes = self.m2m(nodes, edge_index, edge_type, relations)
         m2a = radius_edges(pos, batch, lanes.ctr, lanes.batch, self.map2actor_dist, scenes, ok)
         empty = empty_context(batch, lanes.batch, scenes)
         return self.m2a(actors, nodes, pos, lanes.ctr, m2a, empty)

@@ -5,7 +5,13 @@ from __future__ import annotations
 import torch
 import torch.nn.functional as F
 
-from fokd_pyg.nn.lanegcn.lane_conv import LaneConvLayer, LaneConvStack, MapNet
+from fokd_pyg.nn.lanegcn.lane_conv import (
+    LaneConvLayer,
+    LaneConvStack,
+    MapNet,
+    relation_conv,
+    relation_edges,
+)
 
 
 def _by_hand(layer: LaneConvLayer, x: torch.Tensor, edges: torch.Tensor, types: torch.Tensor):
@@ -38,3 +44,26 @@ def test_lane_conv_parameters_and_empty_map() -> None:
     no_edges = torch.zeros(2, 0, dtype=torch.long), torch.zeros(0, dtype=torch.long)
     assert net(torch.zeros(0, 2), torch.zeros(0, 2), *no_edges).shape == (0, 128)
     assert net(torch.randn(3, 2), torch.randn(3, 2), *no_edges).shape == (3, 128)
+
+
+def test_relation_conv_is_rgcn_conv_values_and_gradients() -> None:
+    torch.manual_seed(0)
+    layer = LaneConvLayer(8, num_relations=4)  # relation 3 has no edge
+    x = torch.randn(30, 8, requires_grad=True)
+    edges = torch.randint(0, 30, (2, 80))
+    edges[:, -1] = edges[:, 0]  # a duplicate edge counts twice
+    types = torch.randint(0, 3, (80,))
+    types[-1] = types[0]
+    relations = relation_edges(edges, types, 4)
+    assert relations[3] is None
+    assert all(bool((r.target.diff() > 0).all()) for r in relations if r is not None)
+    ours = relation_conv(x, relations, layer.conv.weight, layer.conv.root)
+    ref = layer.conv(x, edges, types)  # PyG's RGCNConv on the same parameters
+    assert torch.allclose(ours, ref, atol=1e-5)
+    params = [x, layer.conv.weight, layer.conv.root]
+    grads = torch.autograd.grad(ours.square().sum(), params)
+    refs = torch.autograd.grad(ref.square().sum(), params)
+    for g, r in zip(grads, refs, strict=True):
+        assert torch.allclose(g, r, atol=1e-4)
+    stack = LaneConvStack(8, 4, num_layers=2)
+    assert torch.equal(stack(x, edges, types), stack(x, edges, types, relations))
