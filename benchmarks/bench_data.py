@@ -11,20 +11,31 @@ Single process, one thread. Two measurements, each with a baseline from the same
   Python loop over agents and segments; the run checks both give the same edges and
   prints the speed ratio.
 
+* **Argoverse 2 reading** (``--only av2`` runs just this one and keeps the others'
+  figures in the file): ``load_scenario`` of the real scenario in
+  ``$FOKD_DATA/argoverse2/motion_forecasting`` with the direct reader (pyarrow + json)
+  against ``reader="av2"`` (av2's loaders), alternating one call of each, after a check
+  that both give equal scenes. Target: direct >= 5x as fast. Needs the ``av2`` extra.
+
 Wall-clock and CPU (process) times are both recorded: on a shared machine the CPU
 time is the steadier figure. Results go to ``benchmarks/results/data.json``.
 
     .venv/bin/python benchmarks/bench_data.py
     .venv/bin/python benchmarks/bench_data.py --scenes 100 --quick
+    .venv/bin/python benchmarks/bench_data.py --only av2
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
+import datetime
 import json
 import os
 import platform
 import statistics
+import subprocess
+import sys
 import tempfile
 import time
 from pathlib import Path
@@ -33,6 +44,8 @@ from typing import Any
 import numpy as np
 import torch
 
+from fokd_pyg.data.argoverse2 import load_scenario
+from fokd_pyg.data.source import data_root
 from fokd_pyg.data.synthetic import SyntheticTown
 from fokd_pyg.graph import build_graph, scene_frame
 from fokd_pyg.scene import Scene
@@ -143,6 +156,79 @@ def bench_graphs(count: int, repeats: int) -> dict[str, Any]:
     }
 
 
+def _same_scene(a: Scene, b: Scene) -> bool:
+    """Whether two scenes are equal field by field (arrays exactly, dtypes included)."""
+    for field in dataclasses.fields(a):
+        x, y = getattr(a, field.name), getattr(b, field.name)
+        if isinstance(x, np.ndarray):
+            if x.dtype != y.dtype or not np.array_equal(x, y):
+                return False
+        elif isinstance(x, dict):
+            if x.keys() != y.keys() or not all(np.array_equal(x[k], y[k]) for k in x):
+                return False
+        elif x != y:
+            return False
+    return True
+
+
+def bench_av2_reader(repeats: int) -> dict[str, Any]:
+    """Direct against av2 reading of the shared Argoverse 2 scenario, alternating."""
+    root = data_root()
+    folder = None if root is None else root / "argoverse2" / "motion_forecasting"
+    parquets = sorted(folder.glob("*/scenario_*.parquet")) if folder else []
+    if not parquets:
+        raise SystemExit("no Argoverse 2 scenario under $FOKD_DATA/argoverse2/motion_forecasting")
+    parquet = parquets[0]
+    map_json = parquet.with_name(
+        "log_map_archive_" + parquet.stem.removeprefix("scenario_") + ".json"
+    )
+    direct = load_scenario(parquet, map_json, reader="direct")
+    reference = load_scenario(parquet, map_json, reader="av2")
+    if not _same_scene(direct.scene, reference.scene):
+        raise AssertionError(f"{parquet}: the direct reader and av2 give different scenes")
+    times: dict[str, list[tuple[float, float]]] = {"direct": [], "av2": []}
+    for _ in range(repeats):
+        for reader in ("direct", "av2"):
+            times[reader].append(
+                _timed(lambda r=reader: load_scenario(parquet, map_json, reader=r), 1)
+            )
+    med = {r: [statistics.median(t[i] for t in v) * 1e3 for i in (0, 1)] for r, v in times.items()}
+    scene = direct.scene
+    return {
+        "scenario": parquet.parent.name,
+        "agents": scene.num_agents,
+        "steps": scene.num_steps,
+        "lane_segments": scene.num_lanes,
+        "scenes_equal": True,
+        "calls_each": repeats,
+        "direct_ms_median_wall": round(med["direct"][0], 3),
+        "direct_ms_median_cpu": round(med["direct"][1], 3),
+        "av2_ms_median_wall": round(med["av2"][0], 3),
+        "av2_ms_median_cpu": round(med["av2"][1], 3),
+        "speedup_wall": round(med["av2"][0] / med["direct"][0], 2),
+        "speedup_cpu": round(med["av2"][1] / med["direct"][1], 2),
+        "target_speedup": 5.0,
+    }
+
+
+def _provenance() -> dict[str, Any]:
+    repo = Path(__file__).resolve().parent.parent
+    head = subprocess.run(
+        ["git", "-C", str(repo), "rev-parse", "--short", "HEAD"], capture_output=True, text=True
+    ).stdout.strip()
+    dirty = subprocess.run(
+        ["git", "-C", str(repo), "status", "--porcelain", "-uno", "--", "fokd_pyg", "benchmarks"],
+        capture_output=True,
+        text=True,
+    ).stdout.strip()
+    return {
+        "date": datetime.datetime.now(datetime.timezone.utc).strftime("%Y-%m-%d %H:%M UTC"),
+        "commit": head + ("+dirty" if dirty else ""),
+        "command": " ".join(["python", *sys.argv]),
+        "load_1min": round(os.getloadavg()[0], 2),
+    }
+
+
 def _write(path: Path, payload: dict[str, Any]) -> None:
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
@@ -161,9 +247,26 @@ def main() -> None:
     parser.add_argument("--scenes", type=int, default=300, help="synthetic scenes per round")
     parser.add_argument("--graphs", type=int, default=40, help="scenes for graph building")
     parser.add_argument("--quick", action="store_true", help="one round instead of three")
+    parser.add_argument("--only", choices=["av2"], help="run only this benchmark")
+    parser.add_argument("--av2-calls", type=int, default=30, help="calls of each AV2 reader")
     parser.add_argument("--out", type=Path, default=RESULTS)
     args = parser.parse_args()
     torch.set_num_threads(1)
+    if args.only == "av2":
+        try:
+            payload = json.loads(args.out.read_text())
+        except (OSError, ValueError):
+            payload = {}
+        av2 = {**_provenance(), **bench_av2_reader(args.av2_calls)}
+        payload["argoverse2_reading"] = av2
+        _write(args.out, payload)
+        print(
+            f"Argoverse 2 scenario ({av2['agents']} agents, {av2['lane_segments']} lane "
+            f"segments): direct {av2['direct_ms_median_wall']:.1f} ms, av2 "
+            f"{av2['av2_ms_median_wall']:.1f} ms (wall medians): x{av2['speedup_wall']:.1f} "
+            f"wall, x{av2['speedup_cpu']:.1f} CPU (target 5x); written {args.out}"
+        )
+        return
     repeats = 1 if args.quick else 3
     load = os.getloadavg()[0] if hasattr(os, "getloadavg") else None
     synth = bench_synthetic(args.scenes, repeats)
@@ -173,6 +276,10 @@ def main() -> None:
         "synthetic": synth,
         "graph_building": graphs,
     }
+    try:  # keep the Argoverse 2 figures of an earlier --only av2 run
+        payload["argoverse2_reading"] = json.loads(args.out.read_text())["argoverse2_reading"]
+    except (OSError, ValueError, KeyError):
+        pass
     _write(args.out, payload)
     print(
         f"synthetic scenes/s (av1): {synth['av1_scenes_per_s_wall']:.0f} wall, "

@@ -1,23 +1,44 @@
-"""Benchmark the cached graph dataset: build time with workers, reopen time, access speed.
+"""Benchmark the cached graph dataset: parallel builds, reopening, access, and training
+from a memory-mapped cache.
 
-Processes a whole split (default: Argoverse 1 mini train, 3,552 scenes) into a fresh
-cache with ``--workers`` processes, and in the same run a ``--baseline-scenes`` prefix
-of it with 0 workers, so that the two rates come from the same machine state. Then it
-reopens the cache (load + checksum + decode of every shard), reads every graph and runs
-one shuffled ``DataLoader`` epoch in this process and one with 2 loader workers, and
-reopens it memory-mapped. Results go to ``benchmarks/results/dataset.json``.
+``builds`` (the default): the graph cache of a whole split (default Argoverse 1 mini
+train, 3,552 scenes) built from scratch with 0, 1 and 2 worker processes in the same
+run, so that the three come from the same machine state (``--repeats`` rounds, in turn).
+Each build is timed from ``SceneGraphDataset(...)`` to its return: reading every scene
+from the source (for ``av1-mini`` that includes rebuilding the lane topology), building
+its graph, encoding and writing the shards, and loading, checksumming and decoding every
+shard in the parent. The process pool's first start (the forkserver importing torch) is
+timed apart, once, before the builds; later pools reuse the server. ``ms per scene per
+core`` is wall time x max(1, workers) / scenes. A per-stage split of the in-process cost
+on the first shard says where the time goes. Then the cache is reopened (load, checksum
+and decode of every shard), every graph read, one shuffled ``DataLoader`` epoch run in
+this process and one with 2 loader workers, and the cache reopened memory-mapped.
 
-    .venv/bin/python benchmarks/bench_dataset.py              # av1-mini:train, 2 workers
+``--mmap-train N``: builds the cache of ``N`` synthetic scenes, then trains one epoch of
+the small ``track-mlp`` from it with the cache memory-mapped, in a child process whose
+peak resident memory is compared with the cache size on disk.
+
+Both write their part of ``benchmarks/results/dataset.json`` (``builds``,
+``mmap_training``), with the date, commit, command and the load average: on a loaded
+machine the ratios between worker counts are not final.
+
+    .venv/bin/python benchmarks/bench_dataset.py                     # av1-mini:train
     .venv/bin/python benchmarks/bench_dataset.py --source synthetic:scenes=500
+    .venv/bin/python benchmarks/bench_dataset.py --mmap-train 20000
 """
 
 from __future__ import annotations
 
 import argparse
+import datetime
+import io
 import json
 import os
 import platform
 import random
+import statistics
+import subprocess
+import sys
 import tempfile
 import time
 from pathlib import Path
@@ -28,10 +49,14 @@ from torch_geometric.loader import DataLoader
 
 from fokd_pyg.data.dataset import SceneGraphDataset
 from fokd_pyg.data.registry import open_source
+from fokd_pyg.data.shard_codec import encode_shard
 from fokd_pyg.data.source import SceneSource
+from fokd_pyg.graph import build_graph
 from fokd_pyg.scene import Scene
+from fokd_pyg.training import TrainConfig, load_dataset
 
 RESULTS = Path(__file__).resolve().parent / "results" / "dataset.json"
+REPO = Path(__file__).resolve().parent.parent
 
 
 class Prefix:
@@ -66,36 +91,123 @@ def timed(fn: Any) -> tuple[Any, float]:
     return out, time.perf_counter() - start
 
 
-def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    parser.add_argument("--source", default="av1-mini:train", help="source spec")
-    parser.add_argument("--workers", type=int, default=2)
-    parser.add_argument("--baseline-scenes", type=int, default=512)
-    parser.add_argument("--shard-size", type=int, default=256)
-    parser.add_argument("--out", type=Path, default=RESULTS)
-    args = parser.parse_args()
+def load() -> list[float]:
+    """The 1, 5 and 15 minute load averages, rounded."""
+    return [round(x, 2) for x in os.getloadavg()]
 
+
+def provenance(command: list[str]) -> dict[str, Any]:
+    """Date, commit (with a ``+dirty`` mark for uncommitted changes), command, machine."""
+    git = ["git", "-C", str(REPO)]
+    commit = subprocess.run([*git, "rev-parse", "--short", "HEAD"], capture_output=True, text=True)
+    dirty = subprocess.run([*git, "status", "--porcelain", "-uno", "--", "fokd_pyg", "benchmarks"],
+                           capture_output=True, text=True)  # fmt: skip
+    return {
+        "date": datetime.datetime.now(datetime.timezone.utc).strftime("%Y-%m-%d %H:%M UTC"),
+        "commit": commit.stdout.strip() + ("+dirty" if dirty.stdout.strip() else ""),
+        "command": " ".join(["python", *command]),
+        "machine": f"{platform.machine()}, {os.cpu_count()} CPUs, torch {torch.__version__}",
+        "torch_threads": torch.get_num_threads(),
+    }
+
+
+def stage_split(source: SceneSource, count: int) -> dict[str, float]:
+    """In-process milliseconds per scene of each build stage on the first ``count`` scenes."""
+    indices = range(min(count, len(source)))
+    scenes, read_s = timed(lambda: [source[i] for i in indices])
+    graphs, graph_s = timed(lambda: [build_graph(scene) for scene in scenes])
+    _, encode_s = timed(lambda: torch.save(encode_shard(graphs), io.BytesIO()))
+    n = len(scenes)
+    return {
+        "scenes": n,
+        "read_scene_ms": round(read_s / n * 1e3, 3),
+        "build_graph_ms": round(graph_s / n * 1e3, 3),
+        "encode_and_serialise_ms": round(encode_s / n * 1e3, 3),
+    }
+
+
+def bench_builds(args: argparse.Namespace) -> dict[str, Any]:
+    source = open_source(args.source)
+    n = len(source)
+    result: dict[str, Any] = {"source": args.source, "scenes": n, "shard_size": args.shard_size}
+    result["load_average_at_start"] = load()
+    result["stages_in_process"] = stage_split(source, args.shard_size)
     with tempfile.TemporaryDirectory(prefix="fokd-bench-dataset-") as root:
-        base_source = Prefix(open_source(args.source), args.baseline_scenes)
-        _, base_s = timed(
-            lambda: SceneGraphDataset(
-                base_source, root, workers=0, progress=False, shard_size=args.shard_size
-            )
+        warm = Prefix(source, args.shard_size)  # one shard: starts the forkserver
+        _, result["pool_first_start_s"] = timed(
+            lambda: SceneGraphDataset(warm, Path(root) / "warm", workers=1, progress=False)
         )
-        source = open_source(args.source)
-        load_before = os.getloadavg()[0]
-        ds, build_s = timed(
-            lambda: SceneGraphDataset(
-                source, root, workers=args.workers, progress=True, shard_size=args.shard_size
+    runs: dict[int, list[float]] = {w: [] for w in args.workers}
+    cpus: dict[int, list[float]] = {w: [] for w in args.workers}
+    loads: dict[int, list[float]] = {w: [] for w in args.workers}
+    for _ in range(args.repeats):
+        for workers in args.workers:
+            with tempfile.TemporaryDirectory(prefix="fokd-bench-dataset-") as root:
+                loads[workers].append(os.getloadavg()[0])
+                ds, wall = timed(
+                    lambda w=workers, r=root: SceneGraphDataset(
+                        source, r, workers=w, progress=False, shard_size=args.shard_size
+                    )
+                )
+                report = ds.build_report or {}
+                del ds
+            runs[workers].append(wall)
+            cpu = report["builder_cpu_s"] + (report["parent_cpu_s"] if workers else 0.0)
+            cpus[workers].append(cpu)
+            print(
+                f"workers={workers}: {n} scenes in {wall:.2f} s, {cpu:.2f} CPU s "
+                f"(load {load()[0]})",
+                flush=True,
             )
-        )
+    builds = {}
+    for workers, walls in runs.items():
+        wall, cpu = statistics.median(walls), statistics.median(cpus[workers])
+        builds[str(workers)] = {
+            "wall_s": [round(w, 2) for w in walls],
+            "median_wall_s": round(wall, 2),
+            "graphs_per_s": round(n / wall, 1),
+            "ms_per_scene_per_core": round(wall * max(1, workers) / n * 1e3, 3),
+            "cpu_s": [round(c, 2) for c in cpus[workers]],
+            "cpu_ms_per_scene": round(cpu / n * 1e3, 3),
+            "load_average_1min_before": [round(x, 2) for x in loads[workers]],
+        }
+    result["by_workers"] = builds
+    median = {w: statistics.median(v) for w, v in runs.items()}
+    ratios = {}
+    for a, b in ((2, 1), (1, 0), (2, 0)):
+        if a in median and b in median:
+            ratios[f"{a}_workers_vs_{b}"] = round(median[b] / median[a], 2)
+    result["speedup"] = ratios
+    cpu_ms = {w: statistics.median(v) / n * 1e3 for w, v in cpus.items()}
+    if 0 in cpu_ms:
+        # CPU time per scene does not depend on how the machine is shared; more of it
+        # with workers than in-process is what parallel building costs on top.
+        result["cpu_per_scene_vs_0_workers"] = {
+            f"{w}_workers": round(ms / cpu_ms[0], 3) for w, ms in cpu_ms.items() if w
+        }
+    result["load_average_at_end"] = load()
+    result["note"] = (
+        "the trainings and tests sharing this 2-core machine take CPU time from the "
+        "builds (load average above); the wall-clock ratios between worker counts need a "
+        "quiet machine to be final. ms_per_scene_per_core = wall x max(1, workers) / "
+        "scenes, the whole build: reading the scenes (for av1-mini with the lane-topology "
+        "rebuild), build_graph, encoding and writing the shards, loading them in the "
+        "parent. cpu_s: CPU time of the builders (the workers, or this process for 0 "
+        "workers) plus, with workers, this process's"
+    )
+    result.update(bench_access(source, args.shard_size))
+    return result
+
+
+def bench_access(source: SceneSource, shard_size: int) -> dict[str, Any]:
+    """Reopen, random access, loader epochs and memory-mapped reopen of ``source``'s cache."""
+    with tempfile.TemporaryDirectory(prefix="fokd-bench-dataset-") as root:
+        ds = SceneGraphDataset(source, root, progress=False, shard_size=shard_size)
         n = len(ds)
         cache_bytes = sum(p.stat().st_size for p in ds.cache_dir.iterdir())
         del ds
         rss0 = rss_mb()
-        ds, reopen_s = timed(
-            lambda: SceneGraphDataset(source, root, progress=False, shard_size=args.shard_size)
-        )
+        ds, reopen_s = timed(lambda: SceneGraphDataset(source, root, progress=False))
         rss1 = rss_mb()
         order = list(range(n))
         random.Random(0).shuffle(order)
@@ -108,40 +220,110 @@ def main() -> None:
             lambda: SceneGraphDataset(source, root, progress=False, mmap=True)
         )
         _, access_mmap_s = timed(lambda: [mapped[i] for i in order])
-
-    base_rate, rate = len(base_source) / base_s, n / build_s
-    result = {
-        "source": args.source,
-        "scenes": n,
-        "workers": args.workers,
-        "shard_size": args.shard_size,
-        "build_s": round(build_s, 2),
-        "build_graphs_per_s": round(rate, 1),
-        "baseline_scenes": len(base_source),
-        "baseline_workers": 0,
-        "baseline_s": round(base_s, 2),
-        "baseline_graphs_per_s": round(base_rate, 1),
-        "speedup_vs_0_workers": round(rate / base_rate, 2),
+    return {
+        "cache_mb": round(cache_bytes / 2**20, 1),
         "reopen_s": round(reopen_s, 2),
         "reopen_rss_mb": round(rss1 - rss0, 1),
-        "cache_mb": round(cache_bytes / 2**20, 1),
         "getitem_ms": round(access_s / n * 1e3, 3),
         "reopen_mmap_s": round(reopen_mmap_s, 2),
         "getitem_mmap_ms": round(access_mmap_s / n * 1e3, 3),
         "loader_epoch_s_batch32": round(epoch_s, 2),
         "loader_epoch_s_batch32_2_loader_workers": round(epoch2_s, 2),
-        "machine": f"{platform.machine()}, {os.cpu_count()} CPUs, torch {torch.__version__}",
-        "load_average_at_start": round(load_before, 2),
     }
-    print(json.dumps(result, indent=1))
-    print(
-        f"{args.workers} workers: {n} scenes in {build_s:.1f} s ({rate:.0f} graphs/s); "
-        f"0 workers: {base_rate:.0f} graphs/s; ratio {rate / base_rate:.2f}"
+
+
+#: The child that trains from the mapped cache: prints its own peak RSS (``ru_maxrss``).
+_TRAIN_CHILD = """\
+import json, resource, sys, time
+from fokd_pyg.training import TrainConfig, train
+config = TrainConfig(**json.loads(sys.argv[1]))
+start = time.perf_counter()
+train(config)
+wall = time.perf_counter() - start
+peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
+print(json.dumps({"train_s": wall, "peak_rss_bytes": peak}))
+"""
+
+
+def bench_mmap_training(args: argparse.Namespace) -> dict[str, Any]:
+    spec = f"synthetic:scenes={args.mmap_train}"
+    result: dict[str, Any] = {"source": spec, "load_average_at_start": load()}
+    with tempfile.TemporaryDirectory(prefix="fokd-bench-mmap-") as root:
+        cache = Path(root) / "cache"
+        config = {
+            "backbone": "track-mlp",
+            "input": "map",
+            "data": spec,
+            "epochs": 1,
+            "cache_dir": str(cache),
+            "cache_mmap": "on",
+            "out": str(Path(root) / "run"),
+            "threads": args.train_threads,
+        }
+        build = TrainConfig(**config, preprocess_workers=2)  # the training's graph kwargs
+        _, result["build_s"] = timed(lambda: load_dataset(spec, build, progress=True))
+        cache_bytes = sum(p.stat().st_size for p in cache.rglob("shard-*.pt"))
+        child = subprocess.run(
+            [sys.executable, "-c", _TRAIN_CHILD, json.dumps(config)],
+            capture_output=True,
+            text=True,
+            check=False,
+        )
+        if child.returncode != 0:
+            raise RuntimeError(f"training child failed:\n{child.stderr[-4000:]}")
+        trained = json.loads(child.stdout.strip().splitlines()[-1])
+    peak = trained["peak_rss_bytes"]
+    result.update(
+        {
+            "scenes": args.mmap_train,
+            "build_s": round(result["build_s"], 1),
+            "train_epoch_s": round(trained["train_s"], 1),
+            "train_config": {k: v for k, v in config.items() if k not in ("cache_dir", "out")},
+            "cache_mb": round(cache_bytes / 2**20, 1),
+            "train_peak_rss_mb": round(peak / 2**20, 1),
+            "peak_rss_over_cache": round(peak / cache_bytes, 3),
+            "load_average_at_end": load(),
+            "note": (
+                "peak RSS of the training process (ru_maxrss), which opens the built cache "
+                "memory-mapped and trains one epoch: it includes the interpreter, torch and "
+                "the model, and the mapped pages it touched while they were resident"
+            ),
+        }
     )
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = args.out.with_name(f".{args.out.name}.{os.getpid()}.tmp")
-    tmp.write_text(json.dumps(result, indent=1) + "\n")
-    os.replace(tmp, args.out)
+    return result
+
+
+def write_part(out: Path, key: str, part: dict[str, Any]) -> None:
+    """Replace ``key`` of the results file, keeping its other parts; atomic."""
+    try:
+        content = json.loads(out.read_text())
+    except (OSError, ValueError):
+        content = {}
+    content = {k: v for k, v in content.items() if k in ("builds", "mmap_training")}
+    content[key] = part
+    out.parent.mkdir(parents=True, exist_ok=True)
+    tmp = out.with_name(f".{out.name}.{os.getpid()}.tmp")
+    tmp.write_text(json.dumps(content, indent=1) + "\n")
+    os.replace(tmp, out)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("--source", default="av1-mini:train", help="source spec")
+    parser.add_argument("--workers", type=int, nargs="+", default=[0, 1, 2])
+    parser.add_argument("--repeats", type=int, default=1, help="rounds of the builds")
+    parser.add_argument("--shard-size", type=int, default=256)
+    parser.add_argument("--mmap-train", type=int, metavar="N", help="the mmap training run")
+    parser.add_argument("--train-threads", type=int, default=2)
+    parser.add_argument("--out", type=Path, default=RESULTS)
+    args = parser.parse_args()
+    info = provenance(sys.argv)
+    if args.mmap_train:
+        key, part = "mmap_training", {**info, **bench_mmap_training(args)}
+    else:
+        key, part = "builds", {**info, **bench_builds(args)}
+    print(json.dumps(part, indent=1))
+    write_part(args.out, key, part)
 
 
 if __name__ == "__main__":
