@@ -193,6 +193,7 @@ def bench_av2_reader(repeats: int) -> dict[str, Any]:
                 _timed(lambda r=reader: load_scenario(parquet, map_json, reader=r), 1)
             )
     med = {r: [statistics.median(t[i] for t in v) * 1e3 for i in (0, 1)] for r, v in times.items()}
+    best = {r: min(t[0] for t in v) * 1e3 for r, v in times.items()}
     scene = direct.scene
     return {
         "scenario": parquet.parent.name,
@@ -205,7 +206,10 @@ def bench_av2_reader(repeats: int) -> dict[str, Any]:
         "direct_ms_median_cpu": round(med["direct"][1], 3),
         "av2_ms_median_wall": round(med["av2"][0], 3),
         "av2_ms_median_cpu": round(med["av2"][1], 3),
+        "direct_ms_best_wall": round(best["direct"], 3),
+        "av2_ms_best_wall": round(best["av2"], 3),
         "speedup_wall": round(med["av2"][0] / med["direct"][0], 2),
+        "speedup_best_wall": round(best["av2"] / best["direct"], 2),
         "speedup_cpu": round(med["av2"][1] / med["direct"][1], 2),
         "target_speedup": 5.0,
     }
@@ -264,7 +268,8 @@ def main() -> None:
             f"Argoverse 2 scenario ({av2['agents']} agents, {av2['lane_segments']} lane "
             f"segments): direct {av2['direct_ms_median_wall']:.1f} ms, av2 "
             f"{av2['av2_ms_median_wall']:.1f} ms (wall medians): x{av2['speedup_wall']:.1f} "
-            f"wall, x{av2['speedup_cpu']:.1f} CPU (target 5x); written {args.out}"
+            f"wall, x{av2['speedup_cpu']:.1f} CPU, x{av2['speedup_best_wall']:.1f} best wall "
+            f"(target 5x); written {args.out}"
         )
         return
     repeats = 1 if args.quick else 3

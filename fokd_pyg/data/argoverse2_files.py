@@ -282,7 +282,10 @@ def resample_polylines(polylines: list[np.ndarray], count: int) -> np.ndarray:
     with np.errstate(invalid="ignore", divide="ignore"):
         chord = np.linalg.norm(np.diff(padded, axis=1), axis=2)  # [B, width - 1]
         chord[~inside[:, 1:]] = 0.0
-        total = np.array([np.sum(row[: n - 1]) for row, n in zip(chord, sizes)])
+        total = np.empty(b)
+        for n in np.unique(sizes):  # a row's own length: the summation order of np.sum
+            rows = np.flatnonzero(sizes == n)
+            total[rows] = np.sum(chord[rows, : n - 1], axis=1)
         chord = chord / total[:, None]
         arc = np.zeros((b, width))
         arc[:, 1:] = np.cumsum(chord, axis=1)

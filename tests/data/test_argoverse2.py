@@ -269,7 +269,7 @@ def test_direct_reader_needs_no_av2(
 
 def test_batched_resampling_equals_one_at_a_time() -> None:
     rng = np.random.default_rng(0)
-    lines = [np.cumsum(rng.normal(size=(n, 3)), axis=0) for n in (2, 3, 7, 19, 50)]
+    lines = [np.cumsum(rng.normal(size=(n, 3)), axis=0) for n in (2, 3, 7, 19, 50, 19, 9)]
     batched = resample_polylines(lines, 10)
     for line, got in zip(lines, batched):
         np.testing.assert_array_equal(got, resample_polyline(line, 10))
