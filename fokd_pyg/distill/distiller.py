@@ -39,12 +39,13 @@ from __future__ import annotations
 
 import copy
 from collections.abc import Callable, Iterator, Mapping, Sequence
-from typing import Any, TypedDict
+from typing import Any
 
 import torch
 from torch import Tensor, nn
 from torch_geometric.data import HeteroData
 
+from fokd_pyg.distill.declarations import declared, distribution, require_taps
 from fokd_pyg.distill.feature import FeatureDistillation
 from fokd_pyg.distill.goal_heatmap import (
     GOAL_HEATMAP,
@@ -53,48 +54,11 @@ from fokd_pyg.distill.goal_heatmap import (
 )
 from fokd_pyg.distill.output import OutputDistillation
 from fokd_pyg.distill.schedule import Schedule, parse_schedule
+from fokd_pyg.distill.teacher_outputs import TeacherOutputs
 from fokd_pyg.losses import prediction_loss, training_targets
-from fokd_pyg.nn.taps import TapRecord, TapRecorder, find_taps
+from fokd_pyg.nn.taps import TapRecorder
 
 __all__ = ["Distiller", "TeacherOutputs", "declared"]
-
-
-class TeacherOutputs(TypedDict):
-    """What the teacher gives the losses of one batch (live, or from the teacher cache).
-
-    * ``taps``: tap name -> the teacher's :class:`~fokd_pyg.nn.taps.TapRecord` ``[N, D]``;
-    * ``out``: its output (``loc`` / ``scale`` ``[N, K, T, 2]``, ``pi [N, K]``; a
-      goal-based teacher adds its goals).
-    """
-
-    taps: dict[str, TapRecord]
-    out: dict[str, Tensor]
-
-
-def declared(model: nn.Module, field: str, role: str) -> Any:
-    """The contract field ``field`` of ``model`` (:mod:`fokd_pyg.nn.contract`); ``role``
-    (teacher / student) names the model in the error when it declares none."""
-    value = getattr(model, field, None)
-    if value is None:
-        raise AttributeError(
-            f"the {role} ({type(model).__name__}) declares no {field}: a backbone must follow "
-            "fokd_pyg.nn.contract"
-        )
-    return value
-
-
-def _distribution(model: nn.Module, role: str) -> str:
-    return str(declared(model, "output_distribution", role))
-
-
-def _require_taps(model: nn.Module, role: str, names: Sequence[str]) -> None:
-    available = find_taps(model)
-    for name in names:
-        if name not in available:
-            raise KeyError(
-                f"tap {name!r} is missing on the {role} ({type(model).__name__}); "
-                f"it has {sorted(available)}"
-            )
 
 
 class Distiller(nn.Module):
@@ -174,23 +138,23 @@ class Distiller(nn.Module):
         paper_fd, paper_od = declared(reference, "paper_schedules", role)
         self.lambda_fd = parse_schedule(paper_fd if lambda_fd is None else lambda_fd)
         self.lambda_od = parse_schedule(paper_od if lambda_od is None else lambda_od)
-        self.student_distribution = _distribution(student, "student")
+        self.student_distribution = distribution(student, "student")
         if teacher is not None:
-            self.teacher_distribution = _distribution(teacher, "teacher")
+            self.teacher_distribution = distribution(teacher, "teacher")
             teacher.requires_grad_(False)
             teacher.eval()
-            _require_taps(teacher, "teacher", self.feature_taps)
+            require_taps(teacher, "teacher", self.feature_taps)
         elif teacher_distribution is None:
             raise ValueError("without a teacher, give teacher_distribution")
         else:
             self.teacher_distribution = teacher_distribution
-        _require_taps(
+        require_taps(
             student, "student", self.feature_taps + ((self.hidden_tap,) if output_kd else ())
         )
         if projected_taps is None:
             projected_taps = ("map",)
         else:  # a projected tap that is not distilled is ignored, one the student lacks a typo
-            _require_taps(student, "student", [n for n in projected_taps if n not in feature_dims])
+            require_taps(student, "student", [n for n in projected_taps if n not in feature_dims])
 
         self.feature_kd = nn.ModuleDict(
             {
@@ -257,8 +221,8 @@ class Distiller(nn.Module):
         if feature_taps is None:
             feature_taps = declared(teacher, "distill_taps", "teacher")
         names = list(feature_taps) if kwargs.get("feature_kd", True) else []
-        _require_taps(teacher, "teacher", names)
-        _require_taps(student, "student", names + ([hidden_tap] if output_kd else []))
+        require_taps(teacher, "teacher", names)
+        require_taps(student, "student", names + ([hidden_tap] if output_kd else []))
         was_training = student.training
         student.eval()
         teacher.eval()
@@ -270,7 +234,7 @@ class Distiller(nn.Module):
             ) as s_taps:
                 s_out = student(batch)
         student.train(was_training)
-        if output_kd and _distribution(teacher, "teacher") == GOAL_HEATMAP:
+        if output_kd and distribution(teacher, "teacher") == GOAL_HEATMAP:
             check_goal_student(teacher, student, s_out)
         for role, taps, model in (("teacher", t_taps, teacher), ("student", s_taps, student)):
             for name in names:
