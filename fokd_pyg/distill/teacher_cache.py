@@ -16,7 +16,10 @@ not renormalised), ``goal/agent [G]`` (the agent's row within its scene) and
 ``goal/scene [G]`` (the dataset index of its scene, non-decreasing). These are stored
 in float32 / int32 whatever ``dtype``: goal KD from the cache is then exactly goal KD
 from the live teacher (it keeps the same goals, in the same order, with the same
-values).
+values). A teacher with a ``goal_search`` switch (DenseTNT) is run with it off while
+the cache is built: goal KD never reads the goal sets its evaluation searches for, and
+the search dominates its eval forward; its cached ``loc`` / ``pi`` are then those of its
+``K`` most probable goals.
 
 The file carries a SHA-256 of its tensors (:func:`tensors_digest`: names, dtypes,
 shapes and bytes). A cache whose tensors do not match it, or hold a NaN or infinite
@@ -343,6 +346,34 @@ def build_teacher_cache(
             )
         return cached
     teacher.eval()
+    search = goal_teacher and bool(getattr(teacher, "goal_search", False))
+    if search:  # goal KD reads the heat map, never the goal sets searched for
+        setattr(teacher, "goal_search", False)  # noqa: B010 - a plain attribute of nn.Module
+    top_n = goal_top_n if goal_teacher else None
+    try:
+        args = (teacher, dataset, taps, path, key, dtype, batch_size, device, progress, mmap)
+        return _build(*args, top_n)
+    finally:
+        if search:
+            setattr(teacher, "goal_search", True)  # noqa: B010
+
+
+def _build(
+    teacher: nn.Module,
+    dataset: Any,
+    taps: Sequence[str],
+    path: Path,
+    key: dict[str, Any],
+    dtype: torch.dtype,
+    batch_size: int,
+    device: str | torch.device,
+    progress: bool,
+    mmap: bool | None,
+    goal_top_n: int | None,
+) -> TeacherCache:
+    """Run ``teacher`` over ``dataset`` and write the cache (:func:`build_teacher_cache`;
+    ``goal_top_n`` None: not a goal-based teacher)."""
+    goal_teacher = goal_top_n is not None
     loader = DataLoader(dataset, batch_size=batch_size, shuffle=False)
     chunks: dict[str, list[Tensor]] = {}
     goal_chunks: dict[str, list[Tensor]] = {}
@@ -372,6 +403,7 @@ def build_teacher_cache(
             for name in _GOAL_OUTPUTS:
                 wanted = torch.bool if name == "target_mask" else torch.float32
                 chunks.setdefault(f"out/{name}", []).append(out[name].detach().to("cpu", wanted))
+            assert goal_top_n is not None
             for name, value in _goal_chunk(out, batch, first, goal_top_n).items():
                 goal_chunks.setdefault(name, []).append(value)
             _check_finite({f"goal/{k}": v for k, v in goal_chunks.items()}, batch, path)
@@ -386,7 +418,7 @@ def build_teacher_cache(
         if not goals:  # an empty dataset
             goals = {"pos": torch.zeros(0, 2), "log_prob": torch.zeros(0)}
             goals.update(agent=torch.zeros(0, dtype=torch.int32), scene=goals["agent"].clone())
-    cache = TeacherCache(fields, ptr, key, goals, goal_top_n if goal_teacher else None)
+    cache = TeacherCache(fields, ptr, key, goals, goal_top_n)
     cache.save(path)
     if _use_mmap(mmap, path):  # train from the mapped file, not the copy built here
         del cache, fields, goals, chunks, goal_chunks

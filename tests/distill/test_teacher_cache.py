@@ -231,3 +231,21 @@ def test_the_cache_follows_the_graph_cache_mmap_setting(tmp_path: Path) -> None:
     with pytest.MonkeyPatch.context() as patch:
         patch.setenv("FOKD_MMAP_BYTES", "1000")
         assert build_teacher_cache(teacher, graphs, TAPS, path, {}, progress=False).mapped
+
+
+def test_the_cache_is_built_without_the_goal_search(
+    town, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """Goal KD reads only the heat map: building runs the teacher with ``goal_search``
+    off (the search is never called) and switches it back on afterwards."""
+    import fokd_pyg.nn.densetnt.model as model
+
+    def refuse(*args: object, **kwargs: object) -> None:
+        raise AssertionError("the goal-set search ran while caching")
+
+    teacher, _ = _densetnt_pair()
+    monkeypatch.setattr(model, "optimise_goal_sets", refuse)
+    cache = _goal_cache(teacher, town, tmp_path / "t.pt")
+    assert teacher.goal_search is True and cache.goals is not None
+    with pytest.raises(AssertionError, match="search ran"), torch.no_grad():
+        teacher.eval()(next(iter(DataLoader(town, batch_size=2))))

@@ -118,6 +118,9 @@ class DenseTNT(nn.Module):
         optimiser_steps: Steps of every restart of the goal-set search.
         restarts: Restarts of the search (8).
         seed: Seed of the search (every forward starts from it).
+        goal_search: False skips the search in evaluation too: the ``K`` most probable
+            goals, as in training (goal KD reads only the heat map, so the teacher cache
+            builds without it; a plain attribute, may be changed at any time).
     """
 
     output_distribution = "goal_heatmap"
@@ -143,6 +146,7 @@ class DenseTNT(nn.Module):
         optimiser_steps: int = 1000,
         restarts: int = 8,
         seed: int = 0,
+        goal_search: bool = True,
     ) -> None:
         super().__init__()
         if map_source != "lane":
@@ -156,7 +160,7 @@ class DenseTNT(nn.Module):
         self.future_steps, self.historical_steps = future_steps, historical_steps
         self.lane_threshold, self.top_sparse = lane_threshold, top_sparse
         self.objective, self.optimiser_steps, self.restarts = objective, optimiser_steps, restarts
-        self.seed = seed
+        self.seed, self.goal_search = seed, goal_search
         self.encoder = DenseTNTEncoder(
             hidden_dim, depth, True, official_padding, max_lane_segments, map_range
         )
@@ -227,7 +231,7 @@ class DenseTNT(nn.Module):
         width = max(p.shape[0] for p, _ in samples)
         points = torch.stack([F.pad(p, (0, 0, 0, width - p.shape[0])) for p, _ in samples])
         weights = torch.stack([F.pad(w, (0, width - w.shape[0])) for _, w in samples])
-        if self.training:  # the K most probable goals; the search is for evaluation
+        if self.training or not self.goal_search:  # the K most probable goals
             goals = torch.stack([_top_goals(s, self.num_modes) for s in scenes])
             return goals, hit_mass(goals, points, weights)
         kept = [s.goals[s.goal_log_prob.exp() >= 1e-3] for s in scenes]

@@ -237,3 +237,18 @@ def test_the_two_goal_objectives_choose_different_goals(teacher: DenseTNT, graph
     assert value["min_fde", 0.0] < value["miss_rate", 0.0]  # lower expected minFDE
     with pytest.raises(ValueError, match="goal objective must be one of miss_rate, min_fde"):
         model.set_objective("brier")
+
+
+def test_without_the_goal_search_evaluation_takes_the_most_probable_goals(
+    teacher: DenseTNT, batch: Batch
+) -> None:
+    model = copy.deepcopy(teacher).eval()
+    with torch.no_grad():
+        searched = model(batch)
+        model.goal_search = False
+        plain = model(batch)
+        trained = copy.deepcopy(model).train()(batch)
+    assert torch.equal(plain["loc"], trained["loc"]) and torch.equal(plain["pi"], trained["pi"])
+    assert not torch.equal(plain["loc"], searched["loc"])
+    for key in ("goal", "goal_log_prob", "goal_agent"):  # the heat map is the same
+        assert torch.equal(plain[key], searched[key])
