@@ -62,8 +62,9 @@ class DenseTNT(nn.Module):
     lanes holding 95 % of the probability; sparse goals on the lanes
     (:func:`.sparse_goals`) scored; the 150 best expanded to a 5 x 5 grid at 1 m
     (:func:`.dense_grid`) and, with the sparse goals, scored again (log-softmax over the
-    dense set); ``K`` goals chosen by :func:`.optimise_goal_sets` (evaluation; the ``K``
-    most probable goals in training mode); a trajectory completed to each goal, whose
+    dense set); ``K`` goals chosen by :func:`.optimise_goal_sets` (evaluation, one agent
+    at a time, each from the same seed; the ``K`` most probable goals in training mode or
+    with ``goal_search=False``); a trajectory completed to each goal, whose
     last point is set to the goal. Everything is in the focal frame (origin at the focal
     agent, its direction along +y).
 
@@ -228,35 +229,36 @@ class DenseTNT(nn.Module):
     def _select(self, scenes: list[_Scene]) -> tuple[Tensor, Tensor]:
         """``K`` goals ``[B', K, 2]`` and their hit mass ``[B', K]`` of the decoded scenes."""
         samples = [cell_samples(s.goals, s.goal_log_prob.exp()) for s in scenes]
-        width = max(p.shape[0] for p, _ in samples)
-        points = torch.stack([F.pad(p, (0, 0, 0, width - p.shape[0])) for p, _ in samples])
-        weights = torch.stack([F.pad(w, (0, width - w.shape[0])) for _, w in samples])
         if self.training or not self.goal_search:  # the K most probable goals
+            width = max(p.shape[0] for p, _ in samples)
+            points = torch.stack([F.pad(p, (0, 0, 0, width - p.shape[0])) for p, _ in samples])
+            weights = torch.stack([F.pad(w, (0, width - w.shape[0])) for _, w in samples])
             goals = torch.stack([_top_goals(s, self.num_modes) for s in scenes])
             return goals, hit_mass(goals, points, weights)
-        kept = [s.goals[s.goal_log_prob.exp() >= 1e-3] for s in scenes]
-        kept = [
-            k if k.shape[0] else s.goals[s.goal_log_prob.argmax()][None]
-            for k, s in zip(kept, scenes)
-        ]
-        size = max(k.shape[0] for k in kept)
-        candidates = torch.stack([F.pad(k, (0, 0, 0, size - k.shape[0])) for k in kept])
-        mask = torch.arange(size, device=points.device) < torch.tensor(
-            [k.shape[0] for k in kept], device=points.device
-        ).unsqueeze(1)
-        generator = torch.Generator().manual_seed(self.seed)
+        found = [self._search(s, p, w) for s, (p, w) in zip(scenes, samples)]
+        return torch.stack([g for g, _ in found]), torch.stack([h for _, h in found])
+
+    def _search(self, scene: _Scene, points: Tensor, weights: Tensor) -> tuple[Tensor, Tensor]:
+        """One agent's goal set ``[K, 2]`` and hit mass ``[K]`` (:func:`.optimise_goal_sets`
+        on its own cell samples ``points [S, 2]``, ``weights [S]``, from a generator seeded
+        with ``seed``): one agent at a time, since a batched search pads every agent to the
+        largest heat map, and the result does not depend on the rest of the batch."""
+        kept = scene.goals[scene.goal_log_prob.exp() >= 1e-3]
+        if not kept.shape[0]:
+            kept = scene.goals[scene.goal_log_prob.argmax()][None]
+        mask = torch.ones(1, kept.shape[0], dtype=torch.bool, device=kept.device)
         goals, hit, _ = optimise_goal_sets(
-            points,
-            weights,
-            candidates,
+            points[None],
+            weights[None],
+            kept[None],
             mask,
             self.num_modes,
             OBJECTIVES[self.objective],
             self.optimiser_steps,
             self.restarts,
-            generator,
+            torch.Generator().manual_seed(self.seed),
         )
-        return goals, hit
+        return goals[0], hit[0]
 
     # ------------------------------------------------------------------ forward
     def _run(

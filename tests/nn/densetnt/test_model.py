@@ -252,3 +252,17 @@ def test_without_the_goal_search_evaluation_takes_the_most_probable_goals(
     assert not torch.equal(plain["loc"], searched["loc"])
     for key in ("goal", "goal_log_prob", "goal_agent"):  # the heat map is the same
         assert torch.equal(plain[key], searched[key])
+
+
+def test_the_goal_search_of_a_scene_does_not_depend_on_its_batch(graphs) -> None:
+    """Each agent is searched alone, from the same seed: evaluating a scene alone or in a
+    batch gives the same goal set (to float rounding of the heat map)."""
+    torch.manual_seed(0)
+    model = DenseTNT(optimiser_steps=100).eval()
+    with torch.no_grad():
+        alone = model(graphs[1])
+        together = model(Batch.from_data_list(graphs))
+    focal = int(graphs[0]["agent"].num_nodes + graphs[1]["agent"].focal_index)
+    mine = int(graphs[1]["agent"].focal_index)
+    torch.testing.assert_close(together["loc"][focal, :, -1], alone["loc"][mine, :, -1])
+    torch.testing.assert_close(together["pi"][focal], alone["pi"][mine])
