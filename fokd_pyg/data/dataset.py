@@ -27,9 +27,7 @@ missing, truncated, corrupt or mismatching shard is rebuilt with a warning namin
 file (a bad or stale manifest rebuilds the whole cache). All graphs then stay in memory,
 so shuffled access never touches the disk;
 ``mmap=True`` maps them instead, for caches larger than memory; by default a cache
-larger than :func:`mmap_threshold` (a quarter of RAM) is mapped. A mapped shard is mapped
-again after every :data:`REMAP_EVERY` graphs read from it (:class:`MappedShard`), so that
-the pages a long run has touched do not all stay in the process's resident memory.
+larger than :func:`mmap_threshold` (a quarter of RAM) is mapped.
 ``ds[i]`` slices a graph out as fresh tensors: a model that mutates its input cannot
 corrupt the cache.
 
@@ -100,14 +98,7 @@ from fokd_pyg.files import OutputError, atomic_write, exclusive_lock
 from fokd_pyg.graph import SceneGraph, build_graph
 from fokd_pyg.scene import SceneError
 
-__all__ = [
-    "REMAP_EVERY",
-    "SCHEMA_VERSION",
-    "MappedShard",
-    "SceneGraphDataset",
-    "cache_folder_name",
-    "mmap_threshold",
-]
+__all__ = ["SCHEMA_VERSION", "SceneGraphDataset", "cache_folder_name", "mmap_threshold"]
 
 _MANIFEST = "manifest.json"
 
@@ -287,44 +278,6 @@ def _scene_error(scene_id: str, field: str, text: str, source: str | None) -> Sc
     return exc
 
 
-#: A mapped shard is mapped again after this many graphs have been read from it.
-REMAP_EVERY = 32
-
-
-class MappedShard:
-    """A memory-mapped shard that drops its mapping after every ``remap_every`` graphs read
-    from it and maps the file again on the next read.
-
-    Pages a mapping has touched count toward the process's resident memory until the
-    mapping goes (they are page cache, but stay in the process's RSS), so without this an
-    epoch over a mapped cache leaves all of it resident. With it, a shard keeps the pages of
-    at most ``remap_every`` graphs mapped; re-mapping costs one ``torch.load(mmap=True)``
-    and decode of the shard's index (milliseconds) per ``remap_every`` reads. Pickles
-    without its mapping (a loader worker maps the file itself).
-    """
-
-    def __init__(self, path: Path, decoded: DecodedShard, remap_every: int = REMAP_EVERY) -> None:
-        self.path, self.count, self.remap_every = path, len(decoded), remap_every
-        self._decoded: DecodedShard | None = decoded
-        self._reads = 0
-
-    def __len__(self) -> int:
-        return self.count
-
-    def __getitem__(self, i: int) -> SceneGraph:
-        if self._decoded is None:
-            content = torch.load(self.path, mmap=True, weights_only=True)
-            self._decoded = decode_shard(content, str(self.path))
-        graph = self._decoded[i]  # fresh tensors: nothing keeps the mapping alive
-        self._reads += 1
-        if self._reads >= self.remap_every:
-            self._decoded, self._reads = None, 0
-        return graph
-
-    def __getstate__(self) -> dict[str, Any]:
-        return {**self.__dict__, "_decoded": None, "_reads": 0}
-
-
 class SceneGraphDataset(Dataset):
     """Graphs of every scene of ``source``, built once and cached under ``root``.
 
@@ -390,7 +343,7 @@ class SceneGraphDataset(Dataset):
             raise ValueError(f"bad graph_kwargs {self.graph_kwargs}: {exc}") from exc
         self.cache_dir = Path(root).expanduser() / folder_name
         super().__init__(root=str(root), transform=transform, log=False)
-        self._shards: list[DecodedShard | MappedShard] = []
+        self._shards: list[DecodedShard] = []
         self.build_report: dict[str, Any] | None = None
         self._builder_cpu_s = 0.0
         self._where: list[tuple[int, int]] = []  # graph -> (shard, index in shard)
@@ -427,7 +380,7 @@ class SceneGraphDataset(Dataset):
                 for j, s in enumerate(starts)
             ]
             manifest = {"key": self.key, "num_graphs": total, "shards": shards}
-        loaded: dict[str, DecodedShard | MappedShard] = {}
+        loaded: dict[str, DecodedShard] = {}
         todo = []
         self._cache_bytes = sum(int(s.get("bytes", 0)) for s in manifest["shards"])
         for shard in manifest["shards"]:
@@ -492,9 +445,7 @@ class SceneGraphDataset(Dataset):
             return None
         return manifest
 
-    def _load_shard(
-        self, shard: dict[str, Any], warn: bool = True
-    ) -> DecodedShard | MappedShard | None:
+    def _load_shard(self, shard: dict[str, Any], warn: bool = True) -> DecodedShard | None:
         path = self.cache_dir / shard["file"]
         try:
             size = path.stat().st_size
@@ -514,7 +465,7 @@ class SceneGraphDataset(Dataset):
             if warn:
                 warnings.warn(f"corrupt cache shard {path} ({exc}); rebuilding it", stacklevel=4)
             return None
-        return MappedShard(path, graphs) if self.mapped else graphs
+        return graphs
 
     def _build(
         self,

@@ -154,28 +154,6 @@ def test_memory_mapped_open_reads_the_same_graphs(
     assert_same_graph(repaired[8], build_graph(source[8]))
 
 
-def test_a_mapped_shard_maps_its_file_again_after_some_reads(
-    tmp_path: Path,
-    random_source: MakeSource,
-    assert_same_graph: SameGraph,
-) -> None:
-    source = random_source(6)
-    open_ds(source, tmp_path, shard_size=6)
-    mapped = open_ds(source, tmp_path, shard_size=6, mmap=True)
-    shard = mapped._shards[0]
-    assert isinstance(shard, dataset_module.MappedShard)
-    shard.remap_every = 4
-    for i in [0, 1, 2, 3]:
-        assert_same_graph(mapped[i], build_graph(source[i]))
-    assert shard._decoded is None  # the mapping is gone after 4 reads
-    for i in [5, 4, 3, 2, 1, 0]:  # and comes back, the same graphs
-        assert_same_graph(mapped[i], build_graph(source[i]))
-    assert shard._decoded is not None and shard._reads == 2
-    copy = pickle.loads(pickle.dumps(mapped))
-    assert copy._shards[0]._decoded is None  # pickles without the mapped tensors
-    assert_same_graph(copy[5], build_graph(source[5]))
-
-
 def test_a_cache_larger_than_the_threshold_is_mapped_by_default(
     tmp_path: Path,
     monkeypatch: pytest.MonkeyPatch,
