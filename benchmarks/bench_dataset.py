@@ -14,9 +14,11 @@ on the first shard says where the time goes. Then the cache is reopened (load, c
 and decode of every shard), every graph read, one shuffled ``DataLoader`` epoch run in
 this process and one with 2 loader workers, and the cache reopened memory-mapped.
 
-``--mmap-train N``: builds the cache of ``N`` synthetic scenes, then trains one epoch of
-the small ``track-mlp`` from it with the cache memory-mapped, in a child process whose
-peak resident memory is compared with the cache size on disk.
+``--mmap-train N``: builds the cache of ``N`` synthetic scenes with 2 workers, then, in a
+child process with the cache memory-mapped, reads every graph once through a shuffled
+``DataLoader`` and trains one epoch of the small ``track-mlp`` (``--train-input``,
+mapless by default); the child's peak resident memory (and its file-backed part, the
+mapped pages) is compared with the cache size on disk.
 
 Both write their part of ``benchmarks/results/dataset.json`` (``builds``,
 ``mmap_training``), with the date, commit, command and the load average: on a loaded
@@ -232,16 +234,42 @@ def bench_access(source: SceneSource, shard_size: int) -> dict[str, Any]:
     }
 
 
-#: The child that trains from the mapped cache: prints its own peak RSS (``ru_maxrss``).
+#: The child that trains from the mapped cache: prints its peak RSS (``ru_maxrss``) and
+#: the peaks of its anonymous and file-backed resident memory, sampled every 0.2 s.
 _TRAIN_CHILD = """\
-import json, resource, sys, time
+import json, resource, sys, threading, time
 from fokd_pyg.training import TrainConfig, train
+peaks = {"RssAnon": 0, "RssFile": 0}
+def status():
+    now = {}
+    for line in open("/proc/self/status"):
+        key, _, value = line.partition(":")
+        if key in peaks:
+            now[key] = int(value.split()[0]) * 1024
+    return now
+def sample():
+    while True:
+        for key, value in status().items():
+            peaks[key] = max(peaks[key], value)
+        time.sleep(0.2)
 config = TrainConfig(**json.loads(sys.argv[1]))
+out = {"before_data": status()}  # torch, PyG and the library imported, no data yet
+threading.Thread(target=sample, daemon=True).start()
+if int(sys.argv[2]):  # first one shuffled pass over every graph, no model
+    from torch_geometric.loader import DataLoader
+    from fokd_pyg.training import load_dataset
+    dataset = load_dataset(config.data, config, progress=False)
+    start = time.perf_counter()
+    sum(b.num_graphs for b in DataLoader(dataset, batch_size=config.batch_size, shuffle=True))
+    out["loader_epoch_s"] = time.perf_counter() - start
+    out["loader_peak_rss_bytes"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
+    out["loader_peaks"] = dict(peaks)
+    del dataset
 start = time.perf_counter()
 train(config)
-wall = time.perf_counter() - start
-peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
-print(json.dumps({"train_s": wall, "peak_rss_bytes": peak}))
+out["train_s"] = time.perf_counter() - start
+out["peak_rss_bytes"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
+print(json.dumps({**out, **peaks}))
 """
 
 
@@ -252,19 +280,20 @@ def bench_mmap_training(args: argparse.Namespace) -> dict[str, Any]:
         cache = Path(root) / "cache"
         config = {
             "backbone": "track-mlp",
-            "input": "map",
+            "input": args.train_input,
             "data": spec,
             "epochs": 1,
             "cache_dir": str(cache),
             "cache_mmap": "on",
             "out": str(Path(root) / "run"),
             "threads": args.train_threads,
+            "progress": False,
         }
         build = TrainConfig(**config, preprocess_workers=2)  # the training's graph kwargs
         _, result["build_s"] = timed(lambda: load_dataset(spec, build, progress=True))
         cache_bytes = sum(p.stat().st_size for p in cache.rglob("shard-*.pt"))
         child = subprocess.run(
-            [sys.executable, "-c", _TRAIN_CHILD, json.dumps(config)],
+            [sys.executable, "-c", _TRAIN_CHILD, json.dumps(config), "1"],
             capture_output=True,
             text=True,
             check=False,
@@ -282,11 +311,22 @@ def bench_mmap_training(args: argparse.Namespace) -> dict[str, Any]:
             "cache_mb": round(cache_bytes / 2**20, 1),
             "train_peak_rss_mb": round(peak / 2**20, 1),
             "peak_rss_over_cache": round(peak / cache_bytes, 3),
+            "rss_before_data_mb": {
+                k: round(v / 2**20, 1) for k, v in trained["before_data"].items()
+            },
+            "loader_epoch_s": round(trained["loader_epoch_s"], 1),
+            "loader_epoch_peak_rss_mb": round(trained["loader_peak_rss_bytes"] / 2**20, 1),
+            "loader_epoch_peak_rss_file_mb": round(trained["loader_peaks"]["RssFile"] / 2**20, 1),
+            "train_peak_rss_anon_mb": round(trained["RssAnon"] / 2**20, 1),
+            "train_peak_rss_file_mb": round(trained["RssFile"] / 2**20, 1),
             "load_average_at_end": load(),
             "note": (
                 "peak RSS of the training process (ru_maxrss), which opens the built cache "
                 "memory-mapped and trains one epoch: it includes the interpreter, torch and "
-                "the model, and the mapped pages it touched while they were resident"
+                "the model, and the mapped cache pages it touched (file-backed: page cache "
+                "the kernel can reclaim, but counted in RSS while mapped); the anonymous "
+                "and file-backed peaks are sampled every 0.2 s; rss_before_data: after "
+                "the imports, before any data"
             ),
         }
     )
@@ -315,6 +355,7 @@ def main() -> None:
     parser.add_argument("--shard-size", type=int, default=256)
     parser.add_argument("--mmap-train", type=int, metavar="N", help="the mmap training run")
     parser.add_argument("--train-threads", type=int, default=2)
+    parser.add_argument("--train-input", default="mapless", choices=["map", "mapless"])
     parser.add_argument("--out", type=Path, default=RESULTS)
     args = parser.parse_args()
     info = provenance(sys.argv)
