@@ -14,6 +14,15 @@ way and the ratios printed.
     python benchmarks/bench_models.py                    # all backbones, AV1 mini
     python benchmarks/bench_models.py --backbones hivt-64 --quick
     python benchmarks/bench_models.py --official ~/src/HiVT   # + the official code, same run
+    python benchmarks/bench_models.py --backbones densetnt --quick --threads 1
+
+DenseTNT's map row is the goal-based teacher: its eval forward includes the goal-set
+search (``optimiser_steps`` steps of ``restarts`` parallel searches per focal agent,
+recorded in the row's ``goal_search``), its training step does not (training takes the
+``K`` most probable goals); its mapless row is the Gaussian regression student.
+``--model-kwargs '{"optimiser_steps": 100}'`` times a shorter search. Every backbone's
+map row carries ``map_vs_mapless``, the map model's latencies and step over the mapless
+model's, both timed in this run.
 
 With ``--official PATH`` (a checkout of github.com/ZikangZhou/HiVT) the official HiVT is
 timed in the same run on the same graphs (:mod:`official_hivt`), its weights are loaded
@@ -21,7 +30,8 @@ into the library's HiVT to check that both give the same outputs, and the ratios
 it are reported next to the fixed ones. The two are timed interleaved, one call of
 each in turn, so that the shared machine's changing load hits both alike.
 
-Writes benchmarks/results/models.json.
+Writes benchmarks/results/models.json (all backbones), or ``models_<backbones>.json``
+for a subset (``--out`` to choose).
 """
 
 from __future__ import annotations
@@ -180,13 +190,21 @@ def compiled_row(timing: dict, load: Workload, eager: dict) -> dict:
 
 def bench_one(name: str, input: str, graphs: list, args: argparse.Namespace) -> dict:
     torch.manual_seed(0)
-    model = build_backbone(name, input)
+    model = build_backbone(name, input, **args.model_kwargs)
     params = sum(p.numel() for p in model.parameters())
     loads = [our_workload(model, graphs, args)]
     if args.compile and hasattr(model, "compile_network"):
         loads.append(compiled_workload(model, graphs, args))
     timing, *compiled = time_workloads(loads, args)
     row = {"backbone": name, "input": input, "parameters": params, **timing}
+    if args.model_kwargs:
+        row["model_kwargs"] = args.model_kwargs
+    if hasattr(model, "optimiser_steps"):  # a goal-based teacher: what its eval searches
+        row["goal_search"] = {
+            "optimiser_steps": model.optimiser_steps,
+            "restarts": model.restarts,
+            "objective": model.objective,
+        }
     if compiled:
         row["compiled"] = compiled_row(compiled[0], loads[1], timing)
     return row
@@ -276,7 +294,17 @@ def main() -> None:
         "--train-batches", type=int, default=4, help="distinct batch-32 training batches"
     )
     parser.add_argument("--quick", action="store_true", help="few repeats (smoke run)")
-    parser.add_argument("--out", type=Path, default=RESULTS)
+    parser.add_argument(
+        "--out", type=Path, default=None, help="(default: models.json, models_<backbones>.json)"
+    )
+    parser.add_argument("--cache-dir", default=".cache/fokd", help="graph cache folder")
+    parser.add_argument(
+        "--model-kwargs",
+        type=json.loads,
+        default={},
+        help="backbone arguments as JSON, e.g. '{\"optimiser_steps\": 100}' (a shorter "
+        "DenseTNT goal search: its eval time grows linearly with the steps)",
+    )
     parser.add_argument(
         "--official", type=Path, default=None, help="checkout of ZikangZhou/HiVT: time it too"
     )
@@ -289,8 +317,12 @@ def main() -> None:
     sys.path.insert(0, str(Path(__file__).parent))  # official_hivt.py
     if args.quick:
         args.repeats, args.train_steps, args.single = 3, 2, 5
+    names = [b for b in args.backbones.split(",") if b]
+    if args.out is None:
+        subset = sorted(names) != sorted(BACKBONES)
+        args.out = RESULTS.with_name(f"models_{'_'.join(names)}.json") if subset else RESULTS
     torch.set_num_threads(args.threads)
-    config = TrainConfig(data=args.data, cache_dir=".cache/fokd")
+    config = TrainConfig(data=args.data, cache_dir=args.cache_dir)
     dataset = load_dataset(
         args.data, config, limit=max(64, 32 * args.train_batches), progress=False
     )
@@ -299,7 +331,7 @@ def main() -> None:
     lanes = sum(g["lane"].num_nodes for g in graphs) / len(graphs)
     gflops_before = matmul_gflops()
     rows = []
-    for name in [b for b in args.backbones.split(",") if b]:
+    for name in names:
         for input in ("map", "mapless"):
             row = bench_one(name, input, graphs, args)
             if args.official is not None and name.startswith("hivt-") and input == "map":
@@ -339,6 +371,18 @@ def main() -> None:
                     flush=True,
                 )
     gflops = (gflops_before + matmul_gflops()) / 2
+    for name in names:
+        pair = {r["input"]: r for r in rows if r["backbone"] == name}
+        ratio = {
+            key: pair["map"][key] / pair["mapless"][key]
+            for key in ("eval_b1_ms", "eval_b32_s", "train_step_b32_s")
+        }
+        pair["map"]["map_vs_mapless"] = ratio
+        print(
+            f"{name} map over mapless, same run: eval b1 {ratio['eval_b1_ms']:.2f}x, b32 "
+            f"{ratio['eval_b32_s']:.2f}x, training step {ratio['train_step_b32_s']:.2f}x",
+            flush=True,
+        )
     for row in rows:
         row["train_scenes_per_s_per_100gflops"] = row["train_scenes_per_s"] / gflops * 100
         official = OFFICIAL.get(row["backbone"])

@@ -373,7 +373,6 @@ def _build(
 ) -> TeacherCache:
     """Run ``teacher`` over ``dataset`` and write the cache (:func:`build_teacher_cache`;
     ``goal_top_n`` None: not a goal-based teacher)."""
-    goal_teacher = goal_top_n is not None
     loader = DataLoader(dataset, batch_size=batch_size, shuffle=False)
     chunks: dict[str, list[Tensor]] = {}
     goal_chunks: dict[str, list[Tensor]] = {}
@@ -399,13 +398,12 @@ def _build(
             chunks.setdefault(f"mask/{name}", []).append(mask.to("cpu"))
         for name in _OUTPUTS:
             chunks.setdefault(f"out/{name}", []).append(out[name].detach().to("cpu", dtype))
-        if goal_teacher:
+        if goal_top_n is not None:
+            for name, value in _goal_chunk(out, batch, first, goal_top_n).items():
+                goal_chunks.setdefault(name, []).append(value)
             for name in _GOAL_OUTPUTS:
                 wanted = torch.bool if name == "target_mask" else torch.float32
                 chunks.setdefault(f"out/{name}", []).append(out[name].detach().to("cpu", wanted))
-            assert goal_top_n is not None
-            for name, value in _goal_chunk(out, batch, first, goal_top_n).items():
-                goal_chunks.setdefault(name, []).append(value)
             _check_finite({f"goal/{k}": v for k, v in goal_chunks.items()}, batch, path)
         _check_finite(chunks, batch, path)
         first += int(batch.num_graphs)
@@ -413,7 +411,7 @@ def _build(
     ptr = torch.cat([torch.zeros(1, dtype=torch.long), sizes.long().cumsum(0)])
     fields = {name: torch.cat(parts) for name, parts in chunks.items()}
     goals = None
-    if goal_teacher:
+    if goal_top_n is not None:
         goals = {name: torch.cat(parts) for name, parts in goal_chunks.items()}
         if not goals:  # an empty dataset
             goals = {"pos": torch.zeros(0, 2), "log_prob": torch.zeros(0)}

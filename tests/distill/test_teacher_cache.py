@@ -249,3 +249,15 @@ def test_the_cache_is_built_without_the_goal_search(
     assert teacher.goal_search is True and cache.goals is not None
     with pytest.raises(AssertionError, match="search ran"), torch.no_grad():
         teacher.eval()(next(iter(DataLoader(town, batch_size=2))))
+
+
+def test_a_goal_teacher_without_goal_outputs_is_refused_naming_them(
+    dataset, tmp_path: Path
+) -> None:
+    class NoGoals(TrackMLP):
+        output_distribution = "goal_heatmap"
+
+    teacher = NoGoals("lane", embed_dim=16)
+    with pytest.raises(KeyError, match=r"output lacks \['goal', 'goal_log_prob'"):
+        build_teacher_cache(teacher, dataset, TAPS, tmp_path / "x.pt", {}, progress=False)
+    assert not (tmp_path / "x.pt").exists()
