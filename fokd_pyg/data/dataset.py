@@ -41,8 +41,8 @@ milliseconds. The source must be picklable (it may drop big arrays in ``__getsta
 and reload them); the parent's ``sys.path`` goes with it. Like every ``forkserver`` /
 ``spawn`` child, each worker first re-runs the main script as module ``__mp_main__``, so
 a script must keep its top-level code under ``if __name__ == "__main__":``; a dataset
-created by that re-run raises a ``RuntimeError`` saying so (it would otherwise wait
-forever for the cache lock its parent holds).
+opened by that re-run while the cache is locked (by the parent, which waits for its
+workers) raises a ``RuntimeError`` saying so instead of waiting forever for the lock.
 
 Not ``fork``: a forked child that enters an OpenMP region after the parent ran a
 multi-threaded torch op (here: ``min`` of a large shard tensor) hangs in libgomp unless
@@ -94,7 +94,7 @@ from fokd_pyg.data.shard_codec import (
     encode_shard,
 )
 from fokd_pyg.data.source import SceneSource
-from fokd_pyg.files import OutputError, atomic_write, exclusive_lock
+from fokd_pyg.files import LockHeld, OutputError, atomic_write, exclusive_lock
 from fokd_pyg.graph import SceneGraph, build_graph
 from fokd_pyg.scene import SceneError
 
@@ -133,14 +133,16 @@ def _atomic_write(path: Path, payload: bytes) -> None:
 
 
 @contextmanager
-def _cache_lock(cache_dir: Path) -> Iterator[None]:
+def _cache_lock(cache_dir: Path, wait: bool = True) -> Iterator[None]:
     """An exclusive lock on ``cache_dir`` (a sibling lock file), or none on a read-only
     file system when the cache is complete (it is then read as it is; only a rebuild
-    would write, and that fails naming the file)."""
+    would write, and that fails naming the file). ``wait=False``: raise
+    :class:`~fokd_pyg.files.LockHeld` when another process holds it."""
     with ExitStack() as stack:
         try:
             cache_dir.parent.mkdir(parents=True, exist_ok=True)
-            stack.enter_context(exclusive_lock(cache_dir.parent / f".{cache_dir.name}.lock"))
+            lock = cache_dir.parent / f".{cache_dir.name}.lock"
+            stack.enter_context(exclusive_lock(lock, wait=wait))
         except OSError as exc:
             unwritable = exc.errno in (errno.EROFS, errno.EACCES, errno.EPERM)
             if not (unwritable and (cache_dir / _MANIFEST).is_file()):
@@ -319,14 +321,6 @@ class SceneGraphDataset(Dataset):
         start_method: str | None = None,
         mmap: bool | None = None,
     ) -> None:
-        script = _reimported_main_script()
-        if script is not None:
-            raise RuntimeError(
-                f"SceneGraphDataset was created while a worker process re-imported the main "
-                f"script {script}: put the script's top-level code under "
-                f'`if __name__ == "__main__":` (worker processes re-run the script\'s '
-                f"unguarded code), or build with workers=0"
-            )
         methods = mp.get_all_start_methods()
         default = "forkserver" if "forkserver" in methods else "spawn"
         self.start_method = start_method or default
@@ -347,8 +341,22 @@ class SceneGraphDataset(Dataset):
         self.build_report: dict[str, Any] | None = None
         self._builder_cpu_s = 0.0
         self._where: list[tuple[int, int]] = []  # graph -> (shard, index in shard)
-        with _cache_lock(self.cache_dir):
-            self._open(workers, progress, shard_size)
+        # In a worker's re-run of an unguarded main script the cache may be locked by the
+        # run that started the worker, which waits for it: refuse instead of waiting.
+        script, locked = _reimported_main_script(), False
+        try:
+            with _cache_lock(self.cache_dir, wait=script is None):
+                locked = True
+                self._open(workers, progress, shard_size)
+        except LockHeld as exc:
+            if locked:
+                raise
+            raise RuntimeError(
+                f"SceneGraphDataset was created while a worker process re-ran the main script "
+                f"{script}, and its cache is locked by {exc.holder or 'another process'} "
+                "(the run that started the worker, waiting for it): put the script's "
+                'top-level code under `if __name__ == "__main__":`, or build with workers=0'
+            ) from exc
 
     @property
     def mapped(self) -> bool:

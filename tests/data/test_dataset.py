@@ -410,30 +410,55 @@ from fokd_pyg.data.registry import open_source
 {indent}print("built", len(ds))
 """
 
+#: Unguarded, but it only reads a built cache: a spawned child's re-run opens it too.
+_READ_SCRIPT = """\
+import multiprocessing, sys
+from fokd_pyg.data.dataset import SceneGraphDataset
+from fokd_pyg.data.registry import open_source
 
-@pytest.mark.parametrize("guarded", [False, True])
-def test_a_main_script_building_with_workers(tmp_path: Path, guarded: bool) -> None:
+ds = SceneGraphDataset(open_source("synthetic:scenes=8"), sys.argv[1], progress=False)
+
+def size(_):
+    return len(ds)
+
+if __name__ == "__main__":
+    with multiprocessing.get_context("spawn").Pool(1) as pool:
+        print("sizes", pool.map(size, [0]))
+"""
+
+
+@pytest.mark.parametrize("case", ["unguarded", "guarded", "unguarded, cache built"])
+def test_a_main_script_building_with_workers(tmp_path: Path, case: str) -> None:
     """Workers re-run the main script: unguarded, its dataset used to wait forever for the
-    cache lock held by the parent; now the build fails at once saying what to do."""
+    cache lock held by the parent; now the build fails at once saying what to do. A
+    re-run that finds the cache unlocked opens it as before."""
     import subprocess
     import sys
 
-    guard, indent = ('if __name__ == "__main__":\n    ', "    ") if guarded else ("", "")
+    from fokd_pyg.data.registry import open_source
+
+    guard, indent = ('if __name__ == "__main__":\n    ', "    ") if case == "guarded" else ("", "")
     script = tmp_path / "build.py"
     script.write_text(_SCRIPT.format(guard=guard, indent=indent))
+    if case == "unguarded, cache built":
+        open_ds(open_source("synthetic:scenes=8"), tmp_path / "cache", shard_size=4)
+        script.write_text(_READ_SCRIPT)
     result = subprocess.run(
         [sys.executable, str(script), str(tmp_path / "cache")],
         capture_output=True,
         text=True,
         timeout=240,  # before the fix the unguarded script never ended
     )
-    if guarded:
+    if case == "guarded":
         assert result.returncode == 0, result.stderr
         assert result.stdout.strip() == "built 8"
-    else:
+    elif case == "unguarded":
         assert result.returncode == 1
         last = result.stderr.strip().splitlines()[-1]
         assert last.startswith("RuntimeError: a worker building synthetic died")
         assert 'if __name__ == "__main__":' in last
-        assert f"re-imported the main script {script}: put the script's" in result.stderr
+        assert f"re-ran the main script {script}, and its cache is locked by pid" in result.stderr
         assert cache_dirs(tmp_path / "cache") == []
+    else:
+        assert result.returncode == 0, result.stderr
+        assert result.stdout.strip() == "sizes [8]"
