@@ -7,7 +7,7 @@ the graph: :func:`build_teacher_cache` runs it once over a dataset and stores, p
 ``pi``, in a compact dtype (float16 by default), in one file written atomically and
 keyed by the SHA-1 of the teacher checkpoint file and the dataset's cache key.
 
-**Goal-based teachers** (``output_distribution = "goal_heatmap"``, e.g. DenseTNT) also
+**Goal-based teachers** (``output_distribution = "goal_heatmap"``) also
 get, per agent, ``goal_frame [N, 3]`` and ``target_mask [N]``, and per goal the
 ``goal_top_n`` (100, the paper's ``N``; all when fewer) most probable goals of every
 agent, chosen by :func:`~fokd_pyg.distill.goal_heatmap.top_goals` in the order it
@@ -16,7 +16,7 @@ not renormalised), ``goal/agent [G]`` (the agent's row within its scene) and
 ``goal/scene [G]`` (the dataset index of its scene, non-decreasing). These are stored
 in float32 / int32 whatever ``dtype``: goal KD from the cache is then exactly goal KD
 from the live teacher (it keeps the same goals, in the same order, with the same
-values). A teacher with a ``goal_search`` switch (DenseTNT) is run with it off while
+values). A teacher with a ``goal_search`` switch is run with it off while
 the cache is built: goal KD never reads the goal sets its evaluation searches for, and
 the search dominates its eval forward; its cached ``loc`` / ``pi`` are then those of its
 ``K`` most probable goals.
