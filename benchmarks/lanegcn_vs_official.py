@@ -30,7 +30,8 @@ does: every agent observed now lies in its 100 m box, and some lane node lies wi
 The official code is read from ``$LANEGCN_SRC`` (a folder with its ``lanegcn.py``,
 ``layers.py``, ``data.py``, ``utils.py``) or the git directory ``$LANEGCN_GIT``
 (default: the mirror at /work/.mirror/uber-research+LaneGCN/repo), never copied here.
-Writes benchmarks/results/lanegcn_vs_official.json.
+Writes benchmarks/results/lanegcn_vs_official.json; the summaries of the runs it held
+before go to its ``earlier`` list.
 """
 
 from __future__ import annotations
@@ -361,6 +362,30 @@ def profile_ours(step: Callable[[int], None], path: Path, rows: int = 25) -> str
     return table
 
 
+def summary(result: dict[str, Any]) -> dict[str, Any]:
+    """The gist of one result file: when, what, and per thread count the ratios."""
+    return {key: result[key] for key in ("date", "commit", "command") if key in result} | {
+        "runs": [
+            {
+                "threads": run["threads"],
+                "speedup": run["speedup"],
+                "speedup_cpu_time": run.get("speedup_cpu_time"),
+                "scenes_per_s": run["scenes_per_s"],
+                "loadavg_before": run["loadavg_before"],
+            }
+            for run in result.get("runs", [])
+        ]
+    }
+
+
+def with_history(result: dict[str, Any], previous: dict[str, Any] | None) -> dict[str, Any]:
+    """``result`` with ``earlier``: the summaries of the runs the file held before, so
+    that a rerun on a loaded machine adds to the record rather than replacing it."""
+    if previous is None:
+        return result
+    return {**result, "earlier": [*previous.get("earlier", []), summary(previous)]}
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--data", default="av1-mini:train")
@@ -481,6 +506,8 @@ def main() -> None:
         "profile_ours": profile_table,
         "wall_s": (datetime.datetime.now(datetime.timezone.utc) - started).total_seconds(),
     }
+    previous = json.loads(args.out.read_text()) if args.out.exists() else None
+    result = with_history(result, previous)
     args.out.parent.mkdir(parents=True, exist_ok=True)
     tmp_out = args.out.with_suffix(".tmp")
     tmp_out.write_text(json.dumps(result, indent=2))
