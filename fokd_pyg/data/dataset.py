@@ -26,8 +26,12 @@ Both are written to a temporary file in the folder and moved into place with
 missing, truncated, corrupt or mismatching shard is rebuilt with a warning naming the
 file (a bad or stale manifest rebuilds the whole cache). All graphs then stay in memory,
 so shuffled access never touches the disk;
-``mmap=True`` maps them instead, for caches larger than memory; by default a cache
-larger than :func:`mmap_threshold` (a quarter of RAM) is mapped.
+``mmap=True`` reads graphs from the files on access instead, for caches larger than
+memory: each shard is mapped only while it is opened, to find its tensors, and a graph's
+slices are then read with ``pread`` (:mod:`fokd_pyg.data.shard_file`), so that the pages
+an epoch has touched stay in the kernel's page cache instead of this process's resident
+memory. By default a cache larger than :func:`mmap_threshold` (a quarter of RAM) is read
+this way.
 ``ds[i]`` slices a graph out as fresh tensors: a model that mutates its input cannot
 corrupt the cache.
 
@@ -93,6 +97,7 @@ from fokd_pyg.data.shard_codec import (
     decode_shard,
     encode_shard,
 )
+from fokd_pyg.data.shard_file import file_backed
 from fokd_pyg.data.source import SceneSource
 from fokd_pyg.files import LockHeld, OutputError, atomic_write, exclusive_lock
 from fokd_pyg.graph import SceneGraph, build_graph
@@ -293,10 +298,12 @@ class SceneGraphDataset(Dataset):
         shard_size: Graphs per shard file when building.
         start_method: ``multiprocessing`` start method of the workers (default
             ``forkserver``, else ``spawn``; see the module docstring for why not ``fork``).
-        mmap: Memory-map the shards instead of reading them: opening checks file sizes
-            (not checksums) and the OS pages graphs in on access, for caches beyond RAM.
-            Rebuilds replace files, so live maps stay valid; never edit shards in place.
-            None (the default): map when the cache is larger than :func:`mmap_threshold`.
+        mmap: Read graphs from the shard files on access instead of loading the shards:
+            opening checks file sizes (not checksums) and maps each file briefly to find
+            its tensors; ``ds[i]`` then reads graph ``i``'s slices with ``pread``, for
+            caches beyond RAM. Rebuilds replace files, and an open shard keeps reading the
+            file it opened; never edit shards in place. None (the default): when the
+            cache is larger than :func:`mmap_threshold`.
 
     ``ds[i]`` is the :class:`~fokd_pyg.graph.SceneGraph` of ``source[i]``.
 
@@ -459,8 +466,8 @@ class SceneGraphDataset(Dataset):
             size = path.stat().st_size
             if size != shard["bytes"]:
                 raise ValueError(f"{size} bytes, manifest says {shard['bytes']}")
-            if self.mapped:
-                content = torch.load(path, mmap=True, weights_only=True)
+            if self.mapped:  # mapped to find the tensors, then read with pread
+                content = file_backed(torch.load(path, mmap=True, weights_only=True), path)
             else:
                 payload = path.read_bytes()
                 if hashlib.sha1(payload).hexdigest() != shard["sha1"]:

@@ -4,7 +4,9 @@ plain dict of tensors (``torch.load(weights_only=True)``-safe).
 For every (store, attribute) the graphs' tensors are concatenated along their PyG
 ``__cat_dim__`` with offsets ``ptr [n + 1]`` (a few hundred tensors per shard instead of
 tens of thousands); int64 tensors whose values fit are stored as int32 and widened on
-load; strings and ints stay lists.
+load; strings and ints stay lists. A decoded field's ``data`` is a tensor or anything with
+its ``shape`` and ``narrow`` (a :class:`~fokd_pyg.data.shard_file.FileTensor`, read from
+the shard file on access).
 """
 
 from __future__ import annotations

@@ -154,6 +154,57 @@ def test_memory_mapped_open_reads_the_same_graphs(
     assert_same_graph(repaired[8], build_graph(source[8]))
 
 
+def test_a_mapped_cache_reads_with_pread_and_keeps_no_mapping(
+    tmp_path: Path,
+    random_source: MakeSource,
+    assert_same_graph: SameGraph,
+) -> None:
+    """The pages an epoch touches must not stay in the process: no shard stays mapped."""
+    from fokd_pyg.data.shard_file import FileTensor
+
+    source = random_source(9)
+    open_ds(source, tmp_path, shard_size=4)
+    mapped = open_ds(source, tmp_path, shard_size=4, mmap=True)
+    fields = mapped._shards[0].fields
+    assert any(isinstance(e.get("data"), FileTensor) for e in fields)
+    for i in [8, 0, 5, 3, 1, 7, 2, 6, 4]:
+        assert_same_graph(mapped[i], build_graph(source[i]))
+    maps = Path("/proc/self/maps")
+    if maps.exists():
+        assert str(mapped.cache_dir) not in maps.read_text()
+    copy = pickle.loads(pickle.dumps(mapped))  # a spawned loader worker reopens the files
+    assert_same_graph(copy[6], build_graph(source[6]))
+    again = pickle.loads(pickle.dumps(mapped))
+    shard = mapped.cache_dir / "shard-00001.pt"
+    shard.write_bytes(shard.read_bytes())  # same bytes, but another file now
+    with pytest.raises(OSError, match=r"shard-00001\.pt was replaced since it was opened"):
+        again[4]
+    assert_same_graph(mapped[4], build_graph(source[4]))  # the open one reads its own file
+
+
+def test_file_tensor_slices_equal_tensor_narrow(tmp_path: Path) -> None:
+    from fokd_pyg.data.shard_file import file_backed
+
+    tensors = {
+        "a": torch.arange(24, dtype=torch.int32).view(4, 6),
+        "b": torch.randn(5, 3, 2),
+        "c": torch.arange(2 * 7).view(2, 7),
+        "empty": torch.zeros(0, 2),
+    }
+    fields = [{"attr": k, "data": v} for k, v in tensors.items()]
+    path = tmp_path / "t.pt"
+    torch.save({"fields": fields}, path)
+    backed = file_backed(torch.load(path, mmap=True, weights_only=True), path)
+    for entry, (name, want) in zip(backed["fields"], tensors.items()):
+        got = entry["data"]
+        assert tuple(got.shape) == tuple(want.shape), name
+        for dim in range(want.dim()):
+            for start, length in [(0, 1), (1, want.shape[dim] - 1), (0, 0)]:
+                if length >= 0 and start + length <= want.shape[dim]:
+                    narrow = got.narrow(dim, start, length)
+                    assert torch.equal(narrow, want.narrow(dim, start, length)), (name, dim)
+
+
 def test_a_cache_larger_than_the_threshold_is_mapped_by_default(
     tmp_path: Path,
     monkeypatch: pytest.MonkeyPatch,

@@ -1,0 +1,149 @@
+"""A cache shard's tensors read from its file with ``pread``, instead of kept mapped.
+
+``torch.load(path, mmap=True)`` maps a shard file, and every page of a mapping that a
+reader touches stays in the process's resident memory until the mapping goes: one epoch
+over a memory-mapped cache would leave all of it resident. :func:`file_backed` keeps the
+mapping only while a shard is opened: each packed field's tensor becomes a
+:class:`FileTensor`, its shape, dtype and byte offset in the file, whose
+:meth:`FileTensor.narrow` reads one graph's slice with ``os.pread`` into fresh memory. The
+data pass through the page cache (the kernel's, not counted in the process's RSS) and
+only the graphs in use are resident.
+
+Offsets: ``torch.save`` writes an uncompressed zip whose ``<archive>/data/<key>`` records
+hold the storages, and ``torch.load(mmap=True)`` maps the whole file once, so a mapped
+tensor's address minus the mapping's start is its offset in the file. The start is found
+from the lowest storage address and the first data record, and every storage is checked
+to begin at a record. Everything else that is a tensor (offsets, empty fields, per-graph
+ragged tensors) is copied into memory, since any view of the mapping keeps it.
+"""
+
+from __future__ import annotations
+
+import os
+import sys
+import zipfile
+from math import prod
+from pathlib import Path
+from typing import Any
+
+import torch
+from torch import Tensor
+
+__all__ = ["FileTensor", "ShardFile", "file_backed"]
+
+
+class ShardFile:
+    """An open shard file for ``pread``; pickles as its path and identity and reopens
+    lazily, refusing a file that was replaced since (its inode, size or time changed)."""
+
+    def __init__(self, path: Path) -> None:
+        self.path = path
+        self._file: Any = open(path, "rb", buffering=0)  # noqa: SIM115 - kept open
+        st = os.fstat(self._file.fileno())
+        self.identity = (st.st_dev, st.st_ino, st.st_size, st.st_mtime_ns)
+
+    def pread(self, size: int, offset: int) -> bytearray:
+        """``size`` bytes at ``offset``."""
+        if self._file is None:
+            handle = open(self.path, "rb", buffering=0)  # noqa: SIM115 - kept open
+            st = os.fstat(handle.fileno())
+            if (st.st_dev, st.st_ino, st.st_size, st.st_mtime_ns) != self.identity:
+                handle.close()
+                raise OSError(f"cache shard {self.path} was replaced since it was opened")
+            self._file = handle
+        buffer = bytearray(size)
+        got = os.preadv(self._file.fileno(), [buffer], offset)
+        if got != size:
+            raise OSError(f"cache shard {self.path}: read {got} of {size} bytes at {offset}")
+        return buffer
+
+    def __getstate__(self) -> dict[str, Any]:
+        return {**self.__dict__, "_file": None}
+
+
+class FileTensor:
+    """A C-contiguous tensor stored at ``offset`` in a shard file.
+
+    Attributes:
+        shape: its shape.
+        dtype: its dtype.
+    """
+
+    def __init__(self, file: ShardFile, offset: int, shape: tuple[int, ...], dtype: Any) -> None:
+        self.file, self.offset, self.shape, self.dtype = file, offset, torch.Size(shape), dtype
+        self.itemsize = torch.empty(0, dtype=dtype).element_size()
+
+    def narrow(self, dim: int, start: int, length: int) -> Tensor:
+        """``tensor.narrow(dim, start, length)`` as a fresh tensor read from the file: one
+        ``pread`` per index of the dimensions before ``dim``."""
+        lead, inner = prod(self.shape[:dim]), prod(self.shape[dim + 1 :])
+        out_shape = (*self.shape[:dim], length, *self.shape[dim + 1 :])
+        block = length * inner * self.itemsize
+        if block == 0 or lead == 0:
+            return torch.empty(out_shape, dtype=self.dtype)
+        parts = []
+        for k in range(lead):
+            at = self.offset + (k * self.shape[dim] + start) * inner * self.itemsize
+            parts.append(self.file.pread(block, at))
+        buffer = parts[0] if lead == 1 else bytearray().join(parts)
+        return torch.frombuffer(buffer, dtype=self.dtype).view(out_shape)
+
+
+def _record_offsets(path: Path) -> list[int]:
+    """File offsets of the storage records (``<archive>/data/<key>``) of a torch zip."""
+    offsets = []
+    with zipfile.ZipFile(path) as archive, open(path, "rb") as raw:
+        names = archive.namelist()
+        order = [n for n in names if n.endswith("/byteorder")]
+        if order and archive.read(order[0]).decode() != sys.byteorder:
+            raise ValueError(f"{path}: stored in the other byte order")
+        for info in archive.infolist():
+            parts = info.filename.split("/")
+            if len(parts) == 3 and parts[1] == "data" and parts[2].isdigit():
+                if info.compress_type != zipfile.ZIP_STORED:
+                    raise ValueError(f"{path}: compressed storage record {info.filename}")
+                raw.seek(info.header_offset)
+                header = raw.read(30)
+                name_len = int.from_bytes(header[26:28], "little")
+                extra_len = int.from_bytes(header[28:30], "little")
+                offsets.append(info.header_offset + 30 + name_len + extra_len)
+    return sorted(offsets)
+
+
+def file_backed(content: dict[str, Any], path: Path) -> dict[str, Any]:
+    """A shard dict loaded with ``torch.load(path, mmap=True)`` with the ``data`` tensor
+    of every packed field replaced by a :class:`FileTensor` (see the module docstring);
+    the caller drops ``content`` so that the mapping goes.
+
+    Raises:
+        ValueError: when the file's layout is not the one described above.
+    """
+    fields = content["fields"]
+    packed = [i for i, e in enumerate(fields) if "data" in e and e["data"].numel() > 0]
+    out = []
+    for entry in fields:  # what stays a tensor is copied: even an empty view holds the map
+        entry = dict(entry)
+        if "data" in entry and entry["data"].numel() == 0:
+            entry["data"] = torch.empty(entry["data"].shape, dtype=entry["data"].dtype)
+        if "ptr" in entry:
+            entry["ptr"] = entry["ptr"].clone()
+        if "tensors" in entry:
+            entry["tensors"] = [None if t is None else t.clone() for t in entry["tensors"]]
+        out.append(entry)
+    if not packed:
+        return {**content, "fields": out}
+    offsets = _record_offsets(path)
+    starts = {int(fields[i]["data"].untyped_storage().data_ptr()) for i in packed}
+    if not offsets:
+        raise ValueError(f"{path}: no storage records")
+    base = min(starts) - offsets[0]
+    if not {s - base for s in starts} <= set(offsets):
+        raise ValueError(f"{path}: storages do not start at its records")
+    shard = ShardFile(path)
+    for i in packed:
+        data: Tensor = out[i]["data"]
+        if not data.is_contiguous():
+            raise ValueError(f"{path}: non-contiguous field {out[i]['attr']!r}")
+        at = int(data.data_ptr()) - base
+        out[i]["data"] = FileTensor(shard, at, tuple(data.shape), data.dtype)
+    return {**content, "fields": out}
