@@ -292,6 +292,15 @@ def bench_mmap_training(args: argparse.Namespace) -> dict[str, Any]:
         build = TrainConfig(**config, preprocess_workers=2)  # the training's graph kwargs
         _, result["build_s"] = timed(lambda: load_dataset(spec, build, progress=True))
         cache_bytes = sum(p.stat().st_size for p in cache.rglob("shard-*.pt"))
+        # ds[i] from the mapped (pread) cache against the cache in memory, same sample
+        order = random.Random(0).sample(range(args.mmap_train), min(2000, args.mmap_train))
+        for mode in ("off", "on", "off", "on"):
+            ds = load_dataset(spec, TrainConfig(**{**config, "cache_mmap": mode}), progress=False)
+            _, access_s = timed(lambda d=ds: [d[i] for i in order])
+            result.setdefault(f"getitem_ms_mmap_{mode}", []).append(
+                round(access_s / len(order) * 1e3, 3)
+            )
+            del ds
         child = subprocess.run(
             [sys.executable, "-c", _TRAIN_CHILD, json.dumps(config), "1"],
             capture_output=True,
