@@ -301,9 +301,10 @@ class SceneGraphDataset(Dataset):
         mmap: Read graphs from the shard files on access instead of loading the shards:
             opening checks file sizes (not checksums) and maps each file briefly to find
             its tensors; ``ds[i]`` then reads graph ``i``'s slices with ``pread``, for
-            caches beyond RAM. Rebuilds replace files, and an open shard keeps reading the
-            file it opened; never edit shards in place. None (the default): when the
-            cache is larger than :func:`mmap_threshold`.
+            caches beyond RAM. A shard file replaced since the dataset opened it (by
+            another process's rebuild) raises an ``OSError`` naming it: open the dataset
+            again. None (the default): when the cache is larger than
+            :func:`mmap_threshold`.
 
     ``ds[i]`` is the :class:`~fokd_pyg.graph.SceneGraph` of ``source[i]``.
 

@@ -22,6 +22,7 @@ from __future__ import annotations
 import os
 import sys
 import zipfile
+from collections import OrderedDict
 from math import prod
 from pathlib import Path
 from typing import Any
@@ -29,36 +30,54 @@ from typing import Any
 import torch
 from torch import Tensor
 
-__all__ = ["FileTensor", "ShardFile", "file_backed"]
+__all__ = ["MAX_OPEN_FILES", "FileTensor", "ShardFile", "file_backed"]
+
+
+#: Shard files a process keeps open at most (the least recently read are closed).
+MAX_OPEN_FILES = 64
+
+_OPEN: OrderedDict[int, Any] = OrderedDict()  # id(ShardFile) -> its open file
 
 
 class ShardFile:
-    """An open shard file for ``pread``; pickles as its path and identity and reopens
-    lazily, refusing a file that was replaced since (its inode, size or time changed)."""
+    """A shard file for ``pread``, opened on demand (at most :data:`MAX_OPEN_FILES` per
+    process); every (re)open checks that it is still the file first opened (device, inode,
+    size and modification time), so a replaced file raises instead of being misread. It
+    pickles as its path and that identity."""
 
     def __init__(self, path: Path) -> None:
         self.path = path
-        self._file: Any = open(path, "rb", buffering=0)  # noqa: SIM115 - kept open
-        st = os.fstat(self._file.fileno())
+        st = os.stat(path)
         self.identity = (st.st_dev, st.st_ino, st.st_size, st.st_mtime_ns)
+
+    def _handle(self) -> Any:
+        key = id(self)
+        handle = _OPEN.get(key)
+        if handle is not None:
+            _OPEN.move_to_end(key)
+            return handle
+        handle = open(self.path, "rb", buffering=0)  # noqa: SIM115 - kept open
+        st = os.fstat(handle.fileno())
+        if (st.st_dev, st.st_ino, st.st_size, st.st_mtime_ns) != self.identity:
+            handle.close()
+            raise OSError(f"cache shard {self.path} was replaced since it was opened")
+        _OPEN[key] = handle
+        while len(_OPEN) > MAX_OPEN_FILES:
+            _OPEN.popitem(last=False)[1].close()
+        return handle
 
     def pread(self, size: int, offset: int) -> bytearray:
         """``size`` bytes at ``offset``."""
-        if self._file is None:
-            handle = open(self.path, "rb", buffering=0)  # noqa: SIM115 - kept open
-            st = os.fstat(handle.fileno())
-            if (st.st_dev, st.st_ino, st.st_size, st.st_mtime_ns) != self.identity:
-                handle.close()
-                raise OSError(f"cache shard {self.path} was replaced since it was opened")
-            self._file = handle
         buffer = bytearray(size)
-        got = os.preadv(self._file.fileno(), [buffer], offset)
+        got = os.preadv(self._handle().fileno(), [buffer], offset)
         if got != size:
             raise OSError(f"cache shard {self.path}: read {got} of {size} bytes at {offset}")
         return buffer
 
-    def __getstate__(self) -> dict[str, Any]:
-        return {**self.__dict__, "_file": None}
+    def __del__(self) -> None:
+        handle = _OPEN.pop(id(self), None)
+        if handle is not None:
+            handle.close()
 
 
 class FileTensor:

@@ -156,11 +156,15 @@ def test_memory_mapped_open_reads_the_same_graphs(
 
 def test_a_mapped_cache_reads_with_pread_and_keeps_no_mapping(
     tmp_path: Path,
+    monkeypatch: pytest.MonkeyPatch,
     random_source: MakeSource,
     assert_same_graph: SameGraph,
 ) -> None:
     """The pages an epoch touches must not stay in the process: no shard stays mapped."""
+    from fokd_pyg.data import shard_file
     from fokd_pyg.data.shard_file import FileTensor
+
+    monkeypatch.setattr(shard_file, "MAX_OPEN_FILES", 2)  # 3 shards: files get closed
 
     source = random_source(9)
     open_ds(source, tmp_path, shard_size=4)
@@ -172,6 +176,8 @@ def test_a_mapped_cache_reads_with_pread_and_keeps_no_mapping(
     maps = Path("/proc/self/maps")
     if maps.exists():
         assert str(mapped.cache_dir) not in maps.read_text()
+    assert len(shard_file._OPEN) <= 2
+    mapped[0]  # reopens shard 0, closing the least recently read
     copy = pickle.loads(pickle.dumps(mapped))  # a spawned loader worker reopens the files
     assert_same_graph(copy[6], build_graph(source[6]))
     again = pickle.loads(pickle.dumps(mapped))
@@ -179,7 +185,6 @@ def test_a_mapped_cache_reads_with_pread_and_keeps_no_mapping(
     shard.write_bytes(shard.read_bytes())  # same bytes, but another file now
     with pytest.raises(OSError, match=r"shard-00001\.pt was replaced since it was opened"):
         again[4]
-    assert_same_graph(mapped[4], build_graph(source[4]))  # the open one reads its own file
 
 
 def test_file_tensor_slices_equal_tensor_narrow(tmp_path: Path) -> None:
