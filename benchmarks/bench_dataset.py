@@ -234,12 +234,13 @@ def bench_access(source: SceneSource, shard_size: int) -> dict[str, Any]:
     }
 
 
-#: The child that trains from the mapped cache: prints its peak RSS (``ru_maxrss``) and
-#: the peaks of its anonymous and file-backed resident memory, sampled every 0.2 s.
+#: The child that trains from the mapped cache: prints its peak RSS (``VmHWM``: not
+#: ``ru_maxrss``, which Linux carries over from the parent through fork and exec) and the
+#: peaks of its anonymous and file-backed resident memory, sampled every 0.2 s.
 _TRAIN_CHILD = """\
-import json, resource, sys, threading, time
+import json, sys, threading, time
 from fokd_pyg.training import TrainConfig, train
-peaks = {"RssAnon": 0, "RssFile": 0}
+peaks = {"RssAnon": 0, "RssFile": 0, "VmHWM": 0}
 def status():
     now = {}
     for line in open("/proc/self/status"):
@@ -262,13 +263,13 @@ if int(sys.argv[2]):  # first one shuffled pass over every graph, no model
     start = time.perf_counter()
     sum(b.num_graphs for b in DataLoader(dataset, batch_size=config.batch_size, shuffle=True))
     out["loader_epoch_s"] = time.perf_counter() - start
-    out["loader_peak_rss_bytes"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
+    out["loader_peak_rss_bytes"] = status()["VmHWM"]
     out["loader_peaks"] = dict(peaks)
     del dataset
 start = time.perf_counter()
 train(config)
 out["train_s"] = time.perf_counter() - start
-out["peak_rss_bytes"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
+out["peak_rss_bytes"] = status()["VmHWM"]
 print(json.dumps({**out, **peaks}))
 """
 
@@ -330,12 +331,11 @@ def bench_mmap_training(args: argparse.Namespace) -> dict[str, Any]:
             "train_peak_rss_file_mb": round(trained["RssFile"] / 2**20, 1),
             "load_average_at_end": load(),
             "note": (
-                "peak RSS of the training process (ru_maxrss), which opens the built cache "
+                "peak RSS of the training process (VmHWM), which opens the built cache "
                 "memory-mapped and trains one epoch: it includes the interpreter, torch and "
-                "the model, and the mapped cache pages it touched (file-backed: page cache "
-                "the kernel can reclaim, but counted in RSS while mapped); the anonymous "
-                "and file-backed peaks are sampled every 0.2 s; rss_before_data: after "
-                "the imports, before any data"
+                "the model, and whatever cache pages it keeps mapped (file-backed); the "
+                "anonymous and file-backed peaks are sampled every 0.2 s; rss_before_data: "
+                "after the imports, before any data"
             ),
         }
     )
