@@ -22,6 +22,12 @@ and, per instance:
   ``T_fut`` (taken from the data the model is built for);
 * ``num_modes``: ``K``.
 
+Every backbone's constructor takes ``input``, one of :data:`INPUTS`: ``"map"`` builds the
+map-based teacher, ``"mapless"`` the mapless student (the same word as ``fokd train
+--input`` and :attr:`~fokd_pyg.training.config.TrainConfig.input`). A backbone whose map
+layer attends to scene-graph nodes reads the node type :data:`MAP_NODES` names for its
+input: ``lane`` nodes with the map, the tracks' ``proxy`` nodes without.
+
 Optionally a backbone defines its own loss, used instead of the library's prediction
 loss (:func:`fokd_pyg.losses.prediction_loss`): ``prediction_loss(out, data) -> dict`` of
 an output of its forward (``fokd train``, and the student's ``L_pred`` in distillation),
@@ -39,13 +45,22 @@ from typing import Any, ClassVar, Protocol, TypedDict, runtime_checkable
 from torch import Tensor, nn
 
 __all__ = [
+    "INPUTS",
+    "MAP_NODES",
     "OUTPUT_DISTRIBUTIONS",
     "Backbone",
     "BackboneContractError",
     "Prediction",
     "Recipe",
     "check_backbone",
+    "check_input",
 ]
+
+#: A backbone's ``input``: the map-based teacher or the mapless student.
+INPUTS = ("map", "mapless")
+
+#: ``input`` -> the scene-graph node type that a map layer attends to.
+MAP_NODES = {"map": "lane", "mapless": "proxy"}
 
 #: Laws a backbone's output may follow.
 OUTPUT_DISTRIBUTIONS = ("laplace", "gaussian", "goal_heatmap")
@@ -103,6 +118,13 @@ class Backbone(Protocol):
     def requires_map(self) -> bool: ...
 
     def __call__(self, data: Any) -> Prediction: ...
+
+
+def check_input(input: str, model: str) -> str:
+    """``input`` if it is one of :data:`INPUTS`, else a ``ValueError`` naming ``model``."""
+    if input not in INPUTS:
+        raise ValueError(f"{model}: input must be 'map' or 'mapless', got {input!r}")
+    return input
 
 
 class BackboneContractError(TypeError):

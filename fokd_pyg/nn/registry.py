@@ -13,7 +13,7 @@ from typing import Any
 
 from torch import nn
 
-from fokd_pyg.nn.contract import BackboneContractError, check_backbone
+from fokd_pyg.nn.contract import INPUTS, BackboneContractError, check_backbone
 
 __all__ = [
     "BACKBONES",
@@ -24,28 +24,21 @@ __all__ = [
     "check_backbone_name",
 ]
 
-INPUTS = ("map", "mapless")
-
 
 @dataclass(frozen=True)
 class BackboneSpec:
-    """Where a backbone lives and how its map/mapless variants are chosen.
+    """Where a backbone lives and its fixed constructor arguments.
 
     Attributes:
         module: Import path of the module holding the class.
         cls: Class name.
-        kwargs: Fixed constructor arguments (e.g. ``embed_dim``).
-        input_kwarg: Constructor argument that selects the map input.
-        input_values: ``{"map": value, "mapless": value}`` for ``input_kwarg``.
+        kwargs: Fixed constructor arguments (e.g. ``embed_dim``); ``input`` is given
+            by :func:`build_backbone`.
     """
 
     module: str
     cls: str
     kwargs: dict[str, Any] = field(default_factory=dict)
-    input_kwarg: str = "map_source"
-    input_values: dict[str, Any] = field(
-        default_factory=lambda: {"map": "lane", "mapless": "proxy"}
-    )
 
 
 BACKBONES: dict[str, BackboneSpec] = {
@@ -80,7 +73,7 @@ def build_backbone(name: str, input: str = "map", **overrides: Any) -> nn.Module
     spec = check_backbone_name(name)
     if input not in INPUTS:
         raise ValueError(f"input must be one of {INPUTS}, got {input!r}")
-    kwargs = {**spec.kwargs, spec.input_kwarg: spec.input_values[input], **overrides}
+    kwargs = {**spec.kwargs, "input": input, **overrides}
     model = backbone_class(name)(**kwargs)
     wanted = input == "map"
     if getattr(model, "requires_map", None) is not wanted:

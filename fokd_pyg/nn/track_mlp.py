@@ -25,7 +25,7 @@ from torch import Tensor, nn
 from torch_geometric.nn import MessagePassing
 from torch_geometric.utils import softmax
 
-from fokd_pyg.nn.contract import Recipe
+from fokd_pyg.nn.contract import MAP_NODES, Recipe, check_input
 from fokd_pyg.nn.frames import to_agent_frame
 from fokd_pyg.nn.taps import Tap
 
@@ -240,7 +240,9 @@ class TrackMLP(nn.Module):
     """A minimal map/mapless predictor.
 
     Args:
-        map_source: ``"lane"`` (map-based), ``"proxy"`` (mapless) or ``"none"``.
+        input: ``"map"`` (map-based: attends to lanes and reads lane routes) or
+            ``"mapless"`` (attends to the tracks' proxy nodes).
+        context: Attend to map nodes at all (False: the track history alone).
         embed_dim: Feature width ``D``.
         num_modes: Modes ``K``.
         historical_steps: Observed steps ``T_obs``.
@@ -276,7 +278,7 @@ class TrackMLP(nn.Module):
 
     def __init__(
         self,
-        map_source: str = "lane",
+        input: str = "map",
         embed_dim: int = 32,
         num_modes: int = 6,
         historical_steps: int = 20,
@@ -285,18 +287,19 @@ class TrackMLP(nn.Module):
         heads: int = 4,
         routes: int = 3,
         route_steps: int = 32,
+        context: bool = True,
     ) -> None:
         super().__init__()
-        if map_source not in ("lane", "proxy", "none"):
-            raise ValueError(f"map_source must be lane, proxy or none, got {map_source!r}")
-        self.map_source = map_source
+        self.input = check_input(input, "TrackMLP")
+        #: The node type the map context attends to (``lane`` or ``proxy``).
+        self.map_nodes = MAP_NODES[input]
         self.num_modes, self.future_steps, self.embed_dim = num_modes, future_steps, embed_dim
         self.historical_steps = historical_steps
         self.history = nn.Sequential(
             nn.Linear(2 * historical_steps, embed_dim), nn.ReLU(), nn.Linear(embed_dim, embed_dim)
         )
-        self.context = _MapAttention(embed_dim, heads) if map_source != "none" else None
-        self.routes = routes if map_source == "lane" else 0
+        self.context = _MapAttention(embed_dim, heads) if context else None
+        self.routes = routes if input == "map" else 0
         self.route_steps = route_steps
         self.route_encoder = (
             nn.Sequential(
@@ -317,7 +320,7 @@ class TrackMLP(nn.Module):
 
     @property
     def requires_map(self) -> bool:
-        return self.map_source == "lane"
+        return self.input == "map"
 
     def forward(self, data: object) -> dict[str, Tensor]:
         agent = data["agent"]  # type: ignore[index]
@@ -327,10 +330,10 @@ class TrackMLP(nn.Module):
         feat = self.tap_agent(self.history(local.flatten(1)), mask)
         mode_route = None
         if self.context is not None:
-            store = self.map_source
+            store = self.map_nodes
             if store not in data.node_types:  # type: ignore[attr-defined]
                 raise ValueError(
-                    f"TrackMLP(map_source={store!r}) needs {store!r} nodes; the batch of "
+                    f"TrackMLP(input={self.input!r}) needs {store!r} nodes; the batch of "
                     f"scenes {getattr(data, 'scene_id', '?')} has none"
                 )
             ctx = self.context(

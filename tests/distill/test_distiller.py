@@ -69,7 +69,7 @@ class Toy(nn.Module):
 
     def __init__(
         self,
-        map_source: str = "lane",
+        map_nodes: str = "lane",
         dim: int = 8,
         map_dim: int = 8,
         per_mode_hidden: bool = True,
@@ -77,7 +77,7 @@ class Toy(nn.Module):
         taps: tuple[str, ...] = ALL_TAPS,
     ) -> None:
         super().__init__()
-        self.map_source, self.dim, self.per_mode = map_source, dim, per_mode_hidden
+        self.map_nodes, self.dim, self.per_mode = map_nodes, dim, per_mode_hidden
         self.agent_enc = nn.Linear(2 * T_OBS, dim)
         self.map_enc = nn.Linear(4, map_dim)
         self.fuse = nn.Linear(dim + map_dim, dim)
@@ -89,7 +89,7 @@ class Toy(nn.Module):
 
     @property
     def requires_map(self) -> bool:
-        return self.map_source == "lane"
+        return self.map_nodes == "lane"
 
     def _tap(self, name: str, x: Tensor, mask: Tensor | None = None) -> Tensor:
         return self.taps[name](x, mask) if name in self.taps else x
@@ -97,12 +97,12 @@ class Toy(nn.Module):
     def forward(self, data: Batch) -> dict[str, Tensor]:
         agent = data["agent"]
         n = agent.num_nodes
-        if self.map_source not in data.node_types:
-            raise ValueError(f"Toy(map_source={self.map_source!r}) needs {self.map_source!r} nodes")
+        if self.map_nodes not in data.node_types:
+            raise ValueError(f"Toy(map_nodes={self.map_nodes!r}) needs {self.map_nodes!r} nodes")
         mask = ~agent.padding_mask[:, T_OBS - 1]
         a = self._tap("agent", torch.relu(self.agent_enc(agent.x.flatten(1))), mask)
-        store = data[self.map_source]
-        src, dst = data[self.map_source, "to", "agent"].edge_index
+        store = data[self.map_nodes]
+        src, dst = data[self.map_nodes, "to", "agent"].edge_index
         rel = torch.cat([store.position[src] - agent.pos[dst, -1], store.vector[src]], -1)
         m = self._tap("map", scatter(self.map_enc(rel), dst, 0, n, reduce="mean"), mask)
         f = self._tap("fusion", torch.relu(self.fuse(torch.cat([a, m], -1))), mask)
@@ -253,7 +253,7 @@ def test_shape_errors_name_both_shapes() -> None:
 def test_teacher_given_a_mapless_batch_raises_its_own_error() -> None:
     teacher, student = _pair()
     d = Distiller.from_example(teacher, student, _batch())
-    with pytest.raises(ValueError, match="Toy\\(map_source='lane'\\) needs 'lane' nodes"):
+    with pytest.raises(ValueError, match="Toy\\(map_nodes='lane'\\) needs 'lane' nodes"):
         d(mapless(_batch()), 0)
 
 
@@ -338,8 +338,8 @@ def _hivt_scene(scene_id: str) -> Scene:
 def test_real_hivt_64_teacher_and_student() -> None:
     hivt = pytest.importorskip("fokd_pyg.nn.hivt")
     torch.manual_seed(0)
-    teacher = hivt.HiVT(embed_dim=64, map_source="lane").eval()
-    student = hivt.HiVT(embed_dim=64, map_source="proxy")
+    teacher = hivt.HiVT(embed_dim=64, input="map").eval()
+    student = hivt.HiVT(embed_dim=64, input="mapless")
     batch = Batch.from_data_list([build_graph(_hivt_scene("h"))])
     d = Distiller.from_example(teacher, student, batch)
     assert [n for n, m in d.feature_kd.items() if m.projector is not None] == ["map"]
@@ -347,7 +347,7 @@ def test_real_hivt_64_teacher_and_student() -> None:
     losses["loss"].backward()
     assert all(math.isfinite(float(v)) for v in losses.values())
     assert all(p.grad is None for p in teacher.parameters())
-    baseline = hivt.HiVT(embed_dim=64, map_source="proxy")
+    baseline = hivt.HiVT(embed_dim=64, input="mapless")
     exported = d.export_student().state_dict()
     assert {k: v.shape for k, v in exported.items()} == {
         k: v.shape for k, v in baseline.state_dict().items()

@@ -36,7 +36,7 @@ def dataset(tmp_path: Path, scene_folder: Callable[..., str]) -> SceneGraphDatas
 
 def _pair() -> tuple[TrackMLP, TrackMLP]:
     torch.manual_seed(0)
-    return TrackMLP("lane", embed_dim=16), TrackMLP("proxy", embed_dim=16)
+    return TrackMLP("map", embed_dim=16), TrackMLP("mapless", embed_dim=16)
 
 
 def test_cached_and_live_teacher_give_the_same_losses(dataset, tmp_path: Path) -> None:
@@ -92,7 +92,7 @@ def test_per_scene_taps_cannot_be_cached(dataset, tmp_path: Path) -> None:
             self.tap_map(torch.zeros(1, 16))
             return out
 
-    teacher = SceneTap("none", embed_dim=16)
+    teacher = SceneTap("map", embed_dim=16, context=False)
     with pytest.raises(ValueError, match="per-agent"):
         build_teacher_cache(teacher, dataset, ["map"], tmp_path / "x.pt", {}, progress=False)
 
@@ -257,7 +257,7 @@ def test_a_goal_teacher_without_goal_outputs_is_refused_naming_them(
     class NoGoals(TrackMLP):
         output_distribution = "goal_heatmap"
 
-    teacher = NoGoals("lane", embed_dim=16)
+    teacher = NoGoals("map", embed_dim=16)
     with pytest.raises(KeyError, match=r"output lacks \['goal', 'goal_log_prob'"):
         build_teacher_cache(teacher, dataset, TAPS, tmp_path / "x.pt", {}, progress=False)
     assert not (tmp_path / "x.pt").exists()

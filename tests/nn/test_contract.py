@@ -62,15 +62,15 @@ class _Incomplete(nn.Module):
     decoder_hidden_tap = "decoder_hidden"
     recipes = {"default": Recipe()}  # no "paper"
 
-    def __init__(self, map_source: str = "lane", num_modes: int = 6) -> None:
+    def __init__(self, input: str = "map", num_modes: int = 6) -> None:
         super().__init__()
-        self.map_source, self.num_modes = map_source, num_modes
+        self.input, self.num_modes = input, num_modes
         self.historical_steps, self.future_steps = 20, 30
         self.tap_agent, self.tap_hidden = Tap("agent"), Tap("decoder_hidden")
 
     @property
     def requires_map(self) -> bool:
-        return self.map_source == "lane"
+        return self.input == "map"
 
     def forward(self, data: object) -> dict[str, Tensor]:
         raise NotImplementedError
@@ -146,3 +146,19 @@ def test_a_vectornet_pair_distils_through_from_example_with_no_extra_arguments(
     losses["loss"].backward()
     assert torch.isfinite(losses["loss"]) and float(losses["fkd"].detach()) != 0.0
     assert all(p.grad is None for p in teacher.parameters())
+
+
+def test_every_backbone_takes_input_map_or_mapless() -> None:
+    import inspect
+
+    from fokd_pyg.nn.contract import INPUTS, MAP_NODES, check_input
+    from fokd_pyg.nn.registry import BACKBONES, backbone_class
+
+    assert INPUTS == ("map", "mapless") and set(MAP_NODES) == set(INPUTS)
+    assert check_input("mapless", "X") == "mapless"
+    with pytest.raises(ValueError, match="X: input must be 'map' or 'mapless', got 'proxy'"):
+        check_input("proxy", "X")
+    for name in BACKBONES:
+        signature = inspect.signature(backbone_class(name))
+        assert "input" in signature.parameters, name
+        assert "map_source" not in signature.parameters, name

@@ -49,8 +49,8 @@ def test_the_input_picks_the_variant_and_overrides_reach_the_constructor() -> No
     assert INPUTS == ("map", "mapless")
     teacher = build_backbone("hivt-64", "map", num_modes=2)
     student = build_backbone("hivt-64", "mapless", embed_dim=32)
-    assert (teacher.map_source, teacher.embed_dim, teacher.num_modes) == ("lane", 64, 2)
-    assert (student.map_source, student.embed_dim, student.num_modes) == ("proxy", 32, 6)
+    assert (teacher.input, teacher.embed_dim, teacher.num_modes) == ("map", 64, 2)
+    assert (student.input, student.embed_dim, student.num_modes) == ("mapless", 32, 6)
     with pytest.raises(ValueError, match=r"input must be one of \('map', 'mapless'\), got 'lanes'"):
         build_backbone("hivt-64", "lanes")
 
@@ -58,9 +58,9 @@ def test_the_input_picks_the_variant_and_overrides_reach_the_constructor() -> No
 class _AlwaysMap(nn.Module):
     """A model that claims to read the map whatever it is asked for."""
 
-    def __init__(self, map_source: str = "lane", num_modes: int = 6) -> None:
+    def __init__(self, input: str = "map", num_modes: int = 6) -> None:
         super().__init__()
-        self.map_source = map_source
+        self.input = input
 
     @property
     def requires_map(self) -> bool:

@@ -110,7 +110,7 @@ def _outputs(model: TrackMLP, batch: Batch) -> torch.Tensor:
 
 def test_map_attention_ignores_lanes_behind_and_oncoming() -> None:
     torch.manual_seed(0)
-    model = TrackMLP("lane", routes=0)
+    model = TrackMLP("map", routes=0)
     scene = _fork_scene()
     base = _outputs(model, _batch(scene))
     # add an oncoming lane beside the agent and a lane 30 m behind it
@@ -146,7 +146,7 @@ def test_modes_read_the_routes_of_the_map_model() -> None:
 
 
 def test_track_mlp_checks_its_arguments() -> None:
-    with pytest.raises(ValueError, match="map_source"):
+    with pytest.raises(ValueError, match="input"):
         TrackMLP("roads")
     with pytest.raises(ValueError, match="divisible"):
         TrackMLP(embed_dim=30, heads=4)

@@ -85,7 +85,7 @@ def cache_inputs(tmp_path: Path, scene_folder: Callable[..., str]):  # type: ign
     spec = scene_folder(tmp_path / "scenes", 5, agents=3)
     dataset = SceneGraphDataset(open_source(spec), tmp_path / "graphs", progress=False)
     torch.manual_seed(0)
-    return TrackMLP("lane", embed_dim=8), dataset, ["agent", "map"], tmp_path / "teacher.pt"
+    return TrackMLP("map", embed_dim=8), dataset, ["agent", "map"], tmp_path / "teacher.pt"
 
 
 def _corrupt(path: Path, keep_checksum: bool) -> None:

@@ -102,7 +102,7 @@ class DenseTNT(nn.Module):
     feature, zero outside the focal agents).
 
     Args:
-        map_source: ``"lane"`` (this teacher; the registry's ``"proxy"`` builds
+        input: ``"map"`` (this teacher; the registry's ``"mapless"`` builds
             :class:`~fokd_pyg.nn.densetnt.student.MaplessDenseTNT`).
         hidden_dim: ``D`` (128).
         num_modes: ``K`` (6).
@@ -132,7 +132,7 @@ class DenseTNT(nn.Module):
 
     def __init__(
         self,
-        map_source: str = "lane",
+        input: str = "map",
         hidden_dim: int = 128,
         num_modes: int = 6,
         future_steps: int = 30,
@@ -150,9 +150,9 @@ class DenseTNT(nn.Module):
         goal_search: bool = True,
     ) -> None:
         super().__init__()
-        if map_source != "lane":
+        if input != "map":
             raise ValueError(
-                f"DenseTNT is the map-based teacher (map_source='lane'), got {map_source!r}; "
+                f"DenseTNT is the map-based teacher (input='map'), got {input!r}; "
                 "the mapless student is MaplessDenseTNT"
             )
         if objective not in OBJECTIVES:

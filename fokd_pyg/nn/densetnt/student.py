@@ -10,6 +10,7 @@ from torch import Tensor, nn
 from torch_geometric.data import HeteroData
 
 from fokd_pyg.losses import agent_frame_targets
+from fokd_pyg.nn.contract import check_input
 from fokd_pyg.nn.densetnt.encoder import DenseTNTEncoder
 from fokd_pyg.nn.densetnt.model import PAPER_SCHEDULES, RECIPES, DenseTNT
 from fokd_pyg.nn.densetnt.vectors import focal_frame, focal_index
@@ -45,7 +46,7 @@ class MaplessDenseTNT(nn.Module):
     ``map``, ``fusion`` ``[N, D]`` and ``decoder_hidden`` ``[N, K, D]``.
 
     Args:
-        map_source: ``"proxy"`` (mapless; the registry's ``"lane"`` builds the teacher).
+        input: ``"mapless"`` (the registry's ``"map"`` builds the teacher).
         hidden_dim: ``D`` (128).
         num_modes: ``K``.
         future_steps: ``T_fut``.
@@ -66,7 +67,7 @@ class MaplessDenseTNT(nn.Module):
 
     def __init__(
         self,
-        map_source: str = "proxy",
+        input: str = "mapless",
         hidden_dim: int = 128,
         num_modes: int = 6,
         future_steps: int = 30,
@@ -78,10 +79,10 @@ class MaplessDenseTNT(nn.Module):
         train_agents: str = "focal",
     ) -> None:
         super().__init__()
-        if map_source != "proxy":
+        if input != "mapless":
             raise ValueError(
-                f"MaplessDenseTNT is the mapless student (map_source='proxy'), got "
-                f"{map_source!r}; the map-based teacher is DenseTNT"
+                f"MaplessDenseTNT is the mapless student (input='mapless'), got "
+                f"{input!r}; the map-based teacher is DenseTNT"
             )
         if train_agents not in TRAIN_AGENTS:
             raise ValueError(f"train_agents must be one of {TRAIN_AGENTS}, got {train_agents!r}")
@@ -135,8 +136,8 @@ class MaplessDenseTNT(nn.Module):
 
 
 class DenseTNTBackbone:
-    """Registry entry of ``densetnt``: ``DenseTNTBackbone(map_source="lane", ...)`` is a
-    :class:`DenseTNT` teacher, ``map_source="proxy"`` a :class:`MaplessDenseTNT`
+    """Registry entry of ``densetnt``: ``DenseTNTBackbone(input="map", ...)`` is a
+    :class:`DenseTNT` teacher, ``input="mapless"`` a :class:`MaplessDenseTNT`
     student (the two differ in output law and decoder, so they are two classes); the
     class attributes are the ones the registry reads without building. Arguments of the
     other class only (the teacher's goal decoding, e.g. ``optimiser_steps``; the
@@ -146,18 +147,16 @@ class DenseTNTBackbone:
     paper_schedules = PAPER_SCHEDULES
     recipes = RECIPES
 
-    def __new__(cls, map_source: str = "lane", **kwargs: object) -> nn.Module:  # type: ignore[misc]
-        if map_source == "lane":
+    def __new__(cls, input: str = "map", **kwargs: object) -> nn.Module:  # type: ignore[misc]
+        if check_input(input, "DenseTNT") == "map":
             kept = {k: v for k, v in kwargs.items() if k not in _STUDENT_ONLY}
-            return DenseTNT(map_source, **kept)  # type: ignore[arg-type]
-        if map_source == "proxy":
-            kept = {k: v for k, v in kwargs.items() if k not in _TEACHER_ONLY}
-            return MaplessDenseTNT(map_source, **kept)  # type: ignore[arg-type]
-        raise ValueError(f"map_source must be 'lane' or 'proxy', got {map_source!r}")
+            return DenseTNT(input, **kept)  # type: ignore[arg-type]
+        kept = {k: v for k, v in kwargs.items() if k not in _TEACHER_ONLY}
+        return MaplessDenseTNT(input, **kept)  # type: ignore[arg-type]
 
 
 def _arguments(model: Callable[..., nn.Module]) -> set[str]:
-    return set(inspect.signature(model).parameters) - {"map_source"}
+    return set(inspect.signature(model).parameters) - {"input"}
 
 
 #: Arguments of one model that the other has not (a student inherits its teacher's

@@ -1,4 +1,4 @@
-"""HiVT on PyG: the map-based teacher and its mapless student (``map_source="proxy"``)."""
+"""HiVT on PyG: the map-based teacher and its mapless student (``input="mapless"``)."""
 
 from __future__ import annotations
 

@@ -95,27 +95,29 @@ def _codes(values: Tensor, num: int, field: str, data: HeteroData) -> Tensor:
 
 def _map_inputs(
     data: HeteroData,
-    map_source: str,
+    map_nodes: str,
     historical_steps: int,
     agent_now: Tensor,
     radius: float,
     category_sizes: list[int],
 ) -> tuple[Tensor, list[Tensor], Tensor, Tensor]:
-    edge_type = (map_source, "to", "agent")
-    if map_source not in data.node_types or edge_type not in data.edge_types:
-        role = "a map-based teacher" if map_source == "lane" else "a mapless student"
+    edge_type = (map_nodes, "to", "agent")
+    if map_nodes not in data.node_types or edge_type not in data.edge_types:
+        teacher = map_nodes == "lane"
+        input = "map" if teacher else "mapless"
+        role = "a map-based teacher" if teacher else "a mapless student"
         raise ValueError(
-            f"HiVT(map_source={map_source!r}) is {role} and needs {map_source!r} nodes and "
+            f"HiVT(input={input!r}) is {role} and needs {map_nodes!r} nodes and "
             f"{edge_type} edges, but the batch has none (scenes {_scene_ids(data)})"
         )
-    store = data[map_source]
+    store = data[map_nodes]
     categories = []
-    for field, size in zip(_MAP_FIELDS[map_source], category_sizes, strict=True):
+    for field, size in zip(_MAP_FIELDS[map_nodes], category_sizes, strict=True):
         values = store[field]
         if field == "time_step":  # proxy age: steps before the current one
             values = (historical_steps - 1) - values.long()
             field = "proxy age (T_obs - 1 - time_step)"
-        categories.append(_codes(values, size, f"{map_source}.{field}", data))
+        categories.append(_codes(values, size, f"{map_nodes}.{field}", data))
     edge_index = data[edge_type].edge_index
     rel = store.position[edge_index[0]] - agent_now[edge_index[1]]
     keep = torch.linalg.vector_norm(rel, dim=-1) < radius
@@ -126,7 +128,7 @@ def _map_inputs(
 
 def prepare_inputs(
     data: HeteroData,
-    map_source: str,
+    map_nodes: str,
     historical_steps: int,
     radius: float,
     category_sizes: list[int],
@@ -135,7 +137,7 @@ def prepare_inputs(
 
     Args:
         data: A :class:`~fokd_pyg.graph.SceneGraph` or a batch of them.
-        map_source: ``"lane"`` or ``"proxy"``.
+        map_nodes: ``"lane"`` or ``"proxy"``.
         historical_steps: ``T_obs`` the model was built for.
         radius: Agent-agent and agent-map distance cut (strict).
         category_sizes: Number of codes of each categorical map attribute.
@@ -161,7 +163,7 @@ def prepare_inputs(
     pairs = scene_pairs(batch)
     aa_edge_index, aa_rel, aa_dst = agent_step_edges(pairs, pos, observed, radius)
     vector, categories, map_edge_index, map_rel = _map_inputs(
-        data, map_source, historical_steps, pos[:, -1], radius, category_sizes
+        data, map_nodes, historical_steps, pos[:, -1], radius, category_sizes
     )
     return HiVTInputs(
         x=x,

@@ -23,7 +23,7 @@ from fokd_pyg.nn.target_blocks import TargetBlocks
 __all__ = ["AAEncoder", "ALEncoder", "LocalEncoder", "MAP_CATEGORIES"]
 
 #: Categorical attributes of the map nodes the agent-map layer attends to:
-#: map source -> ((parameter name, number of codes or None for ``T_obs - 1``), ...).
+#: map node type -> ((parameter name, number of codes or None for ``T_obs - 1``), ...).
 MAP_CATEGORIES: dict[str, tuple[tuple[str, int | None], ...]] = {
     "lane": (
         ("is_intersection_embed", 2),
@@ -125,7 +125,7 @@ class ALEncoder(GatedAttention):
         embed_dim: ``D``.
         num_heads: Attention heads.
         dropout: Dropout rate.
-        map_source: ``"lane"`` or ``"proxy"``.
+        map_nodes: ``"lane"`` or ``"proxy"``.
         historical_steps: ``T_obs`` (sizes the proxy age embedding).
     """
 
@@ -136,21 +136,21 @@ class ALEncoder(GatedAttention):
         embed_dim: int,
         num_heads: int = 8,
         dropout: float = 0.1,
-        map_source: str = "lane",
+        map_nodes: str = "lane",
         historical_steps: int = 20,
     ) -> None:
         super().__init__(embed_dim, num_heads, dropout)
-        if map_source not in MAP_CATEGORIES:
+        if map_nodes not in MAP_CATEGORIES:
             raise ValueError(
-                f"map_source must be one of {sorted(MAP_CATEGORIES)}, got {map_source!r}"
+                f"map_nodes must be one of {sorted(MAP_CATEGORIES)}, got {map_nodes!r}"
             )
-        self.map_source = map_source
+        self.map_nodes = map_nodes
         self.lane_embed = MultipleInputEmbedding([node_dim, edge_dim], embed_dim)
         self.lin_q = nn.Linear(embed_dim, embed_dim)
         self.lin_k = nn.Linear(embed_dim, embed_dim)
         self.lin_v = nn.Linear(embed_dim, embed_dim)
         self.category_names: list[str] = []
-        for name, codes in MAP_CATEGORIES[map_source]:
+        for name, codes in MAP_CATEGORIES[map_nodes]:
             size = historical_steps - 1 if codes is None else codes
             self.register_parameter(name, nn.Parameter(torch.empty(size, embed_dim)))
             nn.init.normal_(getattr(self, name), mean=0.0, std=0.02)
@@ -190,7 +190,7 @@ class ALEncoder(GatedAttention):
         """
         if len(categories) != len(self.category_names):
             raise ValueError(
-                f"{self.map_source} map needs {len(self.category_names)} categorical inputs "
+                f"{self.map_nodes} map needs {len(self.category_names)} categorical inputs "
                 f"({self.category_names}), got {len(categories)}"
             )
         src, dst = edge_index
@@ -262,7 +262,7 @@ class LocalEncoder(nn.Module):
         num_heads: int = 8,
         dropout: float = 0.1,
         num_temporal_layers: int = 4,
-        map_source: str = "lane",
+        map_nodes: str = "lane",
     ) -> None:
         super().__init__()
         self.aa_encoder = AAEncoder(
@@ -272,7 +272,7 @@ class LocalEncoder(nn.Module):
             historical_steps, embed_dim, num_heads, num_temporal_layers, dropout
         )
         self.al_encoder = ALEncoder(
-            node_dim, edge_dim, embed_dim, num_heads, dropout, map_source, historical_steps
+            node_dim, edge_dim, embed_dim, num_heads, dropout, map_nodes, historical_steps
         )
         self.tap_agent = Tap("agent")
         self.tap_fusion = Tap("fusion")

@@ -10,12 +10,12 @@ import torch.fx.experimental._config as fx_config
 from torch import Tensor, nn
 from torch_geometric.data import HeteroData
 
-from fokd_pyg.nn.contract import Recipe
+from fokd_pyg.nn.contract import MAP_NODES, Recipe, check_input
 from fokd_pyg.nn.hivt.decoder import MLPDecoder
 from fokd_pyg.nn.hivt.gated_attention import GatedAttention
 from fokd_pyg.nn.hivt.global_interactor import GlobalInteractor
 from fokd_pyg.nn.hivt.inputs import HiVTInputs, prepare_inputs
-from fokd_pyg.nn.hivt.local_encoder import MAP_CATEGORIES, LocalEncoder
+from fokd_pyg.nn.hivt.local_encoder import LocalEncoder
 
 #: ``edge_chunk`` of a compiled network: every edge set in one piece.
 UNCHUNKED = 2**62
@@ -35,10 +35,11 @@ class HiVT(nn.Module):
     86,016, temporal 202,752, agent-lane 76,288; global interactor 250,816; decoder
     37,497); HiVT-128 2,559,993.
 
-    ``map_source="proxy"`` (mapless student) attends to agent-proxy nodes instead of lane
-    segments. Only the categorical embeddings differ: a proxy carries its source agent's
-    type (6 codes) and its age ``T_obs - 1 - time_step`` (``T_obs - 1`` codes) instead of
-    ``is_intersection`` (2), ``turn_direction`` (3) and ``traffic_control`` (2): with
+    ``input="mapless"`` (the mapless student) attends to agent-proxy nodes instead of lane
+    segments (:data:`~fokd_pyg.nn.contract.MAP_NODES`). Only the categorical embeddings
+    differ: a proxy carries its source agent's type (6 codes) and its age
+    ``T_obs - 1 - time_step`` (``T_obs - 1`` codes) instead of ``is_intersection`` (2),
+    ``turn_direction`` (3) and ``traffic_control`` (2): with
     ``T_obs = 20`` that is ``(6 + 19 - 7) * D`` more parameters, +1,152 for HiVT-64
     (654,521 in all, +0.18 %) and +2,304 for HiVT-128 (2,562,297).
 
@@ -68,7 +69,7 @@ class HiVT(nn.Module):
 
     Args:
         embed_dim: ``D`` (64 or 128 in the paper).
-        map_source: ``"lane"`` (map-based teacher) or ``"proxy"`` (mapless student).
+        input: ``"map"`` (map-based teacher) or ``"mapless"`` (mapless student).
         num_modes: ``K``.
         historical_steps: ``T_obs``.
         future_steps: ``T_fut``.
@@ -99,7 +100,7 @@ class HiVT(nn.Module):
     def __init__(
         self,
         embed_dim: int = 64,
-        map_source: str = "lane",
+        input: str = "map",
         num_modes: int = 6,
         historical_steps: int = 20,
         future_steps: int = 30,
@@ -112,10 +113,10 @@ class HiVT(nn.Module):
         edge_dim: int = 2,
     ) -> None:
         super().__init__()
-        if map_source not in MAP_CATEGORIES:
-            raise ValueError(f"map_source must be 'lane' or 'proxy', got {map_source!r}")
         self.embed_dim = embed_dim
-        self.map_source = map_source
+        self.input = check_input(input, "HiVT")
+        #: The node type the agent-map layer attends to (``lane`` or ``proxy``).
+        self.map_nodes = MAP_NODES[input]
         self.num_modes = num_modes
         self.historical_steps = historical_steps
         self.future_steps = future_steps
@@ -128,7 +129,7 @@ class HiVT(nn.Module):
             num_heads,
             dropout,
             num_temporal_layers,
-            map_source,
+            self.map_nodes,
         )
         self.global_interactor = GlobalInteractor(
             historical_steps, embed_dim, edge_dim, num_modes, num_heads, num_global_layers, dropout
@@ -140,13 +141,13 @@ class HiVT(nn.Module):
 
     @property
     def requires_map(self) -> bool:
-        """True for the map-based teacher (``map_source="lane"``)."""
-        return self.map_source == "lane"
+        """True for the map-based teacher (``input="map"``)."""
+        return self.input == "map"
 
     def forward(self, data: HeteroData) -> dict[str, Tensor]:
         """Predict every agent's future; see the class docstring for the output."""
         inputs = prepare_inputs(
-            data, self.map_source, self.historical_steps, self.local_radius, self._category_sizes
+            data, self.map_nodes, self.historical_steps, self.local_radius, self._category_sizes
         )
         loc, scale, pi = (self._compiled_network or self.network)(inputs)
         return {

@@ -13,7 +13,7 @@ except that:
   dropped: the causal mask is implicit here;
 * a whole Lightning checkpoint (a dict with a ``state_dict`` entry) is unwrapped.
 
-The official model is map-based; a mapless student (``map_source="proxy"``) has
+The official model is map-based; a mapless student (``input="mapless"``) has
 ``agent_type_embed`` / ``age_embed`` instead of the three lane-attribute embeddings, so
 loading official weights into it needs ``strict=False`` (those stay as initialised).
 """

@@ -8,7 +8,7 @@ from torch import Tensor, nn
 from torch_geometric.data import HeteroData
 
 from fokd_pyg.losses import agent_frame_targets, gaussian_nll, min_l2_mode
-from fokd_pyg.nn.contract import Recipe
+from fokd_pyg.nn.contract import Recipe, check_input
 from fokd_pyg.nn.frames import to_agent_frame
 from fokd_pyg.nn.lanegcn.actor_net import ActorInputs, ActorNet, actor_inputs
 from fokd_pyg.nn.lanegcn.attention import A2A, A2M, M2A, empty_context, radius_edges
@@ -26,19 +26,16 @@ from fokd_pyg.nn.lanegcn.lane_graph import (
 from fokd_pyg.nn.lanegcn.loss import LaneGCNLoss
 from fokd_pyg.nn.taps import Tap
 
-__all__ = ["MAP_SOURCES", "LaneGCN"]
-
-#: ``map_source`` values: the map-based teacher and the mapless student.
-MAP_SOURCES = ("lane", "proxy")
+__all__ = ["LaneGCN"]
 
 
 class LaneGCN(nn.Module):
     """LaneGCN, parameter-for-parameter the official model, with ``K`` Gaussian modes.
 
-    Teacher (``map_source="lane"``): actor net (:class:`.ActorNet`), map net
+    Teacher (``input="map"``): actor net (:class:`.ActorNet`), map net
     (:class:`.MapNet`), the fusion cycle A2M -> M2M -> M2A -> A2A
     (:mod:`.attention`, :class:`.LaneConvStack`) and the header (:class:`.Header`).
-    Mapless student (``map_source="proxy"``): actor net -> A2A -> header; it reads no map
+    Mapless student (``input="mapless"``): actor net -> A2A -> header; it reads no map
     node (neither ``lane`` nor ``proxy``).
 
     Coordinates: LaneGCN works in one frame per scene, the scene frame of
@@ -98,7 +95,7 @@ class LaneGCN(nn.Module):
     not depend on the order.
 
     Args:
-        map_source: ``"lane"`` (teacher) or ``"proxy"`` (mapless student).
+        input: ``"map"`` (teacher) or ``"mapless"`` (mapless student).
         embed_dim: ``D`` (LaneGCN's ``n_actor = n_map = 128``).
         num_modes: ``K``.
         historical_steps: ``T_obs``, checked against the data.
@@ -132,7 +129,7 @@ class LaneGCN(nn.Module):
 
     def __init__(
         self,
-        map_source: str = "lane",
+        input: str = "map",
         embed_dim: int = 128,
         num_modes: int = 6,
         historical_steps: int = 20,
@@ -144,9 +141,7 @@ class LaneGCN(nn.Module):
         min_scale: float = 1e-3,
     ) -> None:
         super().__init__()
-        if map_source not in MAP_SOURCES:
-            raise ValueError(f"map_source must be 'lane' or 'proxy', got {map_source!r}")
-        self.map_source = map_source
+        self.input = check_input(input, "LaneGCN")
         self.embed_dim, self.num_modes = embed_dim, num_modes
         self.historical_steps, self.future_steps = historical_steps, future_steps
         self.num_scales = num_scales
@@ -173,8 +168,8 @@ class LaneGCN(nn.Module):
 
     @property
     def requires_map(self) -> bool:
-        """True for the map-based teacher (``map_source="lane"``)."""
-        return self.map_source == "lane"
+        """True for the map-based teacher (``input="map"``)."""
+        return self.input == "map"
 
     def _check(self, data: HeteroData) -> None:
         agent = data["agent"]
@@ -190,7 +185,7 @@ class LaneGCN(nn.Module):
             )
         if self.requires_map and "lane" not in data.node_types:
             raise ValueError(
-                "LaneGCN(map_source='lane') is a map-based teacher and needs 'lane' nodes, "
+                "LaneGCN(input='map') is a map-based teacher and needs 'lane' nodes, "
                 f"but the batch has none (scenes {scene_names(data)})"
             )
 

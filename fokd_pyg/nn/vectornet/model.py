@@ -7,7 +7,7 @@ from torch import Tensor, nn
 from torch_geometric.data import HeteroData
 
 from fokd_pyg.losses import agent_frame_targets
-from fokd_pyg.nn.contract import Recipe
+from fokd_pyg.nn.contract import Recipe, check_input
 from fokd_pyg.nn.frames import rotate_into, to_agent_frame
 from fokd_pyg.nn.taps import Tap
 from fokd_pyg.nn.vectornet.decoder import GaussianDecoder
@@ -23,10 +23,8 @@ from fokd_pyg.nn.vectornet.polylines import (
 )
 from fokd_pyg.nn.vectornet.subgraph import PolylineSubgraph
 
-__all__ = ["FRAMES", "MAP_SOURCES", "TRAIN_AGENTS", "VectorNet"]
+__all__ = ["FRAMES", "TRAIN_AGENTS", "VectorNet"]
 
-#: ``map_source`` values: the map-based teacher and the mapless student.
-MAP_SOURCES = ("lane", "proxy")
 #: ``frame`` values: the coordinates the polylines are encoded in.
 FRAMES = ("focal", "scene")
 #: ``train_agents`` values: whose futures the training loss reads.
@@ -53,7 +51,7 @@ class VectorNet(nn.Module):
     as agent-frame (along-track, lateral) ones. Either way the outputs are invariant to
     a rigid motion of the world.
 
-    ``map_source="proxy"`` is the mapless student: it reads no map node at all (neither
+    ``input="mapless"`` is the mapless student: it reads no map node at all (neither
     ``lane`` nor the per-segment ``proxy`` nodes, whose content, the agent tracks, is
     already its agent polylines); the lane branch is replaced by a second agent-attention
     branch (own key / value projections over the agent polylines) inside the same joint
@@ -81,7 +79,7 @@ class VectorNet(nn.Module):
     * ``decoder_hidden``: ``[N, K, D]``.
 
     Args:
-        map_source: ``"lane"`` (teacher) or ``"proxy"`` (mapless student).
+        input: ``"map"`` (teacher) or ``"mapless"`` (mapless student).
         embed_dim: Global-graph width ``D`` and subgraph width ``H`` (64 in the paper).
         num_modes: ``K``.
         future_steps: ``T_fut``.
@@ -127,7 +125,7 @@ class VectorNet(nn.Module):
 
     def __init__(
         self,
-        map_source: str = "lane",
+        input: str = "map",
         embed_dim: int = 64,
         num_modes: int = 6,
         future_steps: int = 30,
@@ -143,8 +141,7 @@ class VectorNet(nn.Module):
         historical_steps: int = 20,
     ) -> None:
         super().__init__()
-        if map_source not in MAP_SOURCES:
-            raise ValueError(f"map_source must be 'lane' or 'proxy', got {map_source!r}")
+        self.input = check_input(input, "VectorNet")
         if frame not in FRAMES:
             raise ValueError(f"frame must be one of {FRAMES}, got {frame!r}")
         self.frame = frame
@@ -159,7 +156,6 @@ class VectorNet(nn.Module):
         self.train_agents = train_agents
         if max_lane_segments < 1:
             raise ValueError(f"max_lane_segments must be >= 1, got {max_lane_segments}")
-        self.map_source = map_source
         self.embed_dim, self.num_modes, self.future_steps = embed_dim, num_modes, future_steps
         self.historical_steps = historical_steps
         self.max_lane_segments = max_lane_segments
@@ -180,8 +176,8 @@ class VectorNet(nn.Module):
 
     @property
     def requires_map(self) -> bool:
-        """True for the map-based teacher (``map_source="lane"``)."""
-        return self.map_source == "lane"
+        """True for the map-based teacher (``input="map"``)."""
+        return self.input == "map"
 
     def frame_of_scenes(self, data: HeteroData) -> tuple[Tensor, Tensor] | None:
         """Origin ``[B, 2]`` and heading ``[B]`` of every scene's encoding frame (scene
@@ -228,7 +224,7 @@ class VectorNet(nn.Module):
             return agent_feat, self.global_graph(agent_feat, agents.batch)
         if "lane" not in data.node_types:
             raise ValueError(
-                "VectorNet(map_source='lane') is a map-based teacher and needs 'lane' nodes, "
+                "VectorNet(input='map') is a map-based teacher and needs 'lane' nodes, "
                 f"but the batch has no 'lane' node type (scenes {scene_ids(data)})"
             )
         lanes = lane_polylines(data, self.max_lane_segments, self.kept_lanes(data))

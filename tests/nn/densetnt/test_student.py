@@ -34,10 +34,10 @@ def test_the_registry_builds_teacher_and_student() -> None:
         assert model.paper_schedules == ("1,0.1@10", "50,0.1@10")
         assert {"default", "paper"} <= set(model.recipes)
     assert DenseTNTBackbone.paper_schedules == teacher.paper_schedules
-    with pytest.raises(ValueError, match="map_source"):
-        DenseTNTBackbone(map_source="road")
+    with pytest.raises(ValueError, match="input"):
+        DenseTNTBackbone(input="road")
     with pytest.raises(ValueError, match="MaplessDenseTNT"):
-        DenseTNT(map_source="proxy")
+        DenseTNT(input="mapless")
 
 
 def test_each_variant_drops_the_other_ones_arguments() -> None:

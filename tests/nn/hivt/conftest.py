@@ -54,10 +54,10 @@ def random_scene(seed: int, n: int = 6, lanes: int = 40, sid: str | None = None)
     )
 
 
-def seeded_model(map_source: str = "lane", seed: int = 0, **kwargs: object) -> HiVT:
+def seeded_model(input: str = "map", seed: int = 0, **kwargs: object) -> HiVT:
     """An eval-mode HiVT-64 with the weights of ``torch.manual_seed(seed)``."""
     torch.manual_seed(seed)
-    return HiVT(64, map_source=map_source, **kwargs).eval()  # type: ignore[arg-type]
+    return HiVT(64, input=input, **kwargs).eval()  # type: ignore[arg-type]
 
 
 @pytest.fixture

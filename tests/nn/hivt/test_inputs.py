@@ -97,7 +97,7 @@ def test_bad_inputs_name_the_field_and_the_scenes(make_scene: Callable[..., Scen
     graph = build_graph(make_scene(5, sid="bad-scene"))
     with pytest.raises(ValueError, match=r"agent.x must be \[N, 10, 2\], got \(6, 20, 2\).*bad"):
         prepare_inputs(graph, "lane", 10, 50.0, LANE_SIZES)
-    with pytest.raises(ValueError, match=r"map_source='lane'\) is a map-based teacher.*bad-scene"):
+    with pytest.raises(ValueError, match=r"input='map'\) is a map-based teacher.*bad-scene"):
         prepare_inputs(mapless(graph), "lane", T_OBS, 50.0, LANE_SIZES)
     broken = graph.clone()
     broken["lane"].turn_direction = broken["lane"].turn_direction + 3

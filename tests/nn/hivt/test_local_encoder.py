@@ -14,18 +14,18 @@ from fokd_pyg.nn.hivt import HiVT
 from fokd_pyg.scene import Scene
 
 
-@pytest.mark.parametrize("map_source", ["lane", "proxy"])
+@pytest.mark.parametrize("input", ["map", "mapless"])
 def test_blocked_agent_map_attention_equals_the_per_edge_one(
-    map_source: str, make_scene: Callable[..., Scene], make_model: Callable[..., HiVT]
+    input: str, make_scene: Callable[..., Scene], make_model: Callable[..., HiVT]
 ) -> None:
     import dataclasses
 
     from fokd_pyg.nn.hivt.inputs import prepare_inputs
 
     scenes = [build_graph(make_scene(s, n=5, lanes=30)) for s in (3, 4)]
-    batch = Batch.from_data_list([g if map_source == "lane" else mapless(g) for g in scenes])
-    model = make_model(map_source)
-    args = (map_source, model.historical_steps, model.local_radius, model._category_sizes)
+    batch = Batch.from_data_list([g if input == "map" else mapless(g) for g in scenes])
+    model = make_model(input)
+    args = (model.map_nodes, model.historical_steps, model.local_radius, model._category_sizes)
     inputs = prepare_inputs(batch, *args)
     assert inputs.map_blocks.valid.sum() == inputs.map_edge_index.shape[1]
     with torch.no_grad():
@@ -44,7 +44,7 @@ def test_blocked_agent_map_attention_gradients_and_training_mode(
 
     batch = Batch.from_data_list([build_graph(make_scene(s, n=5, lanes=30)) for s in (5, 6)])
     model = make_model(dropout=0.0)
-    args = (model.map_source, model.historical_steps, model.local_radius, model._category_sizes)
+    args = (model.map_nodes, model.historical_steps, model.local_radius, model._category_sizes)
     inputs = prepare_inputs(batch, *args)
     params = [p for p in model.parameters()]
 

@@ -49,7 +49,7 @@ def test_parameter_counts_match_official(dim: int, parts: tuple[int, ...]) -> No
 
 @pytest.mark.parametrize("dim", [64, 128])
 def test_student_differs_only_by_categorical_embeddings(dim: int) -> None:
-    teacher, student = HiVT(dim), HiVT(dim, map_source="proxy")
+    teacher, student = HiVT(dim), HiVT(dim, input="mapless")
     # 6 agent types + 19 proxy ages instead of 2 + 3 + 2 lane codes.
     assert _count(student) - _count(teacher) == (6 + (T_OBS - 1) - 7) * dim
     t_keys, s_keys = set(teacher.state_dict()), set(student.state_dict())
@@ -61,11 +61,11 @@ def test_student_differs_only_by_categorical_embeddings(dim: int) -> None:
     assert s_keys - t_keys == {prefix + "agent_type_embed", prefix + "age_embed"}
 
 
-def test_protocol_attributes_and_bad_map_source() -> None:
+def test_protocol_attributes_and_bad_input() -> None:
     assert HiVT.output_distribution == "laplace"
-    assert HiVT(64).requires_map and not HiVT(64, map_source="proxy").requires_map
-    with pytest.raises(ValueError, match="map_source"):
-        HiVT(64, map_source="osm")
+    assert HiVT(64).requires_map and not HiVT(64, input="mapless").requires_map
+    with pytest.raises(ValueError, match="input"):
+        HiVT(64, input="osm")
 
 
 def test_official_names_and_shapes() -> None:
@@ -146,13 +146,13 @@ def _rigid(graph: SceneGraph, angle: float, shift: tuple[float, float]) -> Scene
     return out
 
 
-@pytest.mark.parametrize("map_source", ["lane", "proxy"])
+@pytest.mark.parametrize("input", ["map", "mapless"])
 def test_outputs_invariant_to_rigid_motion(
-    map_source: str, make_scene: Callable[..., Scene], make_model: Callable[..., HiVT]
+    input: str, make_scene: Callable[..., Scene], make_model: Callable[..., HiVT]
 ) -> None:
     graph = build_graph(make_scene(3))
     moved = _rigid(graph, 2.1, (37.0, -12.5))
-    model = make_model(map_source)
+    model = make_model(input)
     with torch.no_grad():
         a, b = model(graph), model(moved)
     for key in ("loc", "scale", "pi"):
@@ -180,13 +180,13 @@ def _permute_agents(scene: Scene, perm: np.ndarray) -> Scene:
     )
 
 
-@pytest.mark.parametrize("map_source", ["lane", "proxy"])
+@pytest.mark.parametrize("input", ["map", "mapless"])
 def test_outputs_equivariant_to_agent_permutation(
-    map_source: str, make_scene: Callable[..., Scene], make_model: Callable[..., HiVT]
+    input: str, make_scene: Callable[..., Scene], make_model: Callable[..., HiVT]
 ) -> None:
     scene = make_scene(4)
     perm = np.array([3, 0, 5, 1, 4, 2])
-    model = make_model(map_source)
+    model = make_model(input)
     with torch.no_grad():
         a = model(build_graph(scene))
         b = model(build_graph(_permute_agents(scene, perm)))
@@ -231,7 +231,7 @@ def test_student_ignores_lanes(
     other_map = make_scene(7)
     other_map.lane_start = other_map.lane_start[::-1] * 0.5
     graph = build_graph(scene)
-    model = make_model("proxy")
+    model = make_model("mapless")
     with torch.no_grad():
         ref = model(graph)
         for variant in (
@@ -253,19 +253,19 @@ def test_teacher_on_mapless_batch_raises_naming_lanes_and_scenes(
     with pytest.raises(ValueError, match=r"'lane'.*id0, id1"):
         make_model()(batch)
     with pytest.raises(ValueError, match=r"'proxy'.*scene0"):
-        make_model("proxy")(build_graph(make_scene(0), with_proxies=False))
+        make_model("mapless")(build_graph(make_scene(0), with_proxies=False))
 
 
-@pytest.mark.parametrize("map_source", ["lane", "proxy"])
+@pytest.mark.parametrize("input", ["map", "mapless"])
 def test_lone_agent_without_map_nodes_in_reach(
-    map_source: str, make_scene: Callable[..., Scene], make_model: Callable[..., HiVT]
+    input: str, make_scene: Callable[..., Scene], make_model: Callable[..., HiVT]
 ) -> None:
     scene = make_scene(12, n=1)
     scene.lane_start = scene.lane_start + 1000.0  # every lane far out of the radius
     graph = build_graph(scene)
     assert graph["lane"].num_nodes == 0 and graph["proxy", "to", "agent"].edge_index.numel() == 0
     with torch.no_grad():
-        out = make_model(map_source)(graph)
+        out = make_model(input)(graph)
     assert out["loc"].shape == (1, 6, T_FUT, 2)
     assert all(bool(torch.isfinite(v).all()) for v in out.values())
 
@@ -277,14 +277,14 @@ def test_wrong_history_length_raises(
         make_model(historical_steps=10)(build_graph(make_scene(0)))
 
 
-@pytest.mark.parametrize("map_source", ["lane", "proxy"])
+@pytest.mark.parametrize("input", ["map", "mapless"])
 def test_taps_shapes_masks_and_no_side_effects(
-    map_source: str, make_scene: Callable[..., Scene], make_model: Callable[..., HiVT]
+    input: str, make_scene: Callable[..., Scene], make_model: Callable[..., HiVT]
 ) -> None:
     graph = build_graph(make_scene(8))
     n = graph["agent"].num_nodes
     current = ~graph["agent"].padding_mask[:, T_OBS - 1]
-    model = make_model(map_source)
+    model = make_model(input)
     with torch.no_grad():
         plain = model(graph)
         with TapRecorder(model, detach=True) as taps:

@@ -33,8 +33,8 @@ def test_load_official_state_dict_from_inverse_mapping(
 def test_load_official_state_dict_strict_errors(make_model: Callable[..., HiVT]) -> None:
     official = {local_to_official_key(k): v for k, v in make_model().state_dict().items()}
     with pytest.raises(RuntimeError, match="agent_type_embed"):
-        load_official_state_dict(make_model("proxy"), official)
-    result = load_official_state_dict(make_model("proxy"), official, strict=False)
+        load_official_state_dict(make_model("mapless"), official)
+    result = load_official_state_dict(make_model("mapless"), official, strict=False)
     assert "local_encoder.al_encoder.age_embed" in result.missing_keys
     official.pop("decoder.pi.6.bias")
     with pytest.raises(RuntimeError, match="decoder.pi.6.bias"):

@@ -134,11 +134,11 @@ def batch_of(scenes: list[Scene], **graph_kwargs: object):
     return next(iter(DataLoader(graphs, batch_size=len(graphs))))
 
 
-def seeded_model(map_source: str = "lane", seed: int = 0, **kwargs: object) -> LaneGCN:
+def seeded_model(input: str = "map", seed: int = 0, **kwargs: object) -> LaneGCN:
     """An eval-mode LaneGCN with the weights of ``torch.manual_seed(seed)``, its norms'
     affine parameters randomised too (so that they matter in comparisons)."""
     torch.manual_seed(seed)
-    model = LaneGCN(map_source, **kwargs).eval()  # type: ignore[arg-type]
+    model = LaneGCN(input, **kwargs).eval()  # type: ignore[arg-type]
     with torch.no_grad():
         for module in model.modules():
             if isinstance(module, torch.nn.GroupNorm):

@@ -36,7 +36,7 @@ def _sharp_teacher(make_model: Callable[..., LaneGCN]) -> LaneGCN:
     ``k * 60`` degrees, scene frame: distinct trajectories per head) and whose Gaussian
     scales are all ``min_scale`` (1e-3): its samples are its means to within a
     millimetre, so output KD's target is visibly its means."""
-    teacher = make_model("lane", seed=0)
+    teacher = make_model("map", seed=0)
     steps = torch.arange(1, 31, dtype=torch.float32).unsqueeze(1) / 3.0  # [T, 1]
     with torch.no_grad():
         for k, out in enumerate(teacher.header.reg_out):
@@ -81,7 +81,7 @@ def test_student_mode_k_is_distilled_towards_teacher_rank_k(
     regression term is ``mean((mu_t - mu_s)^2) / 2`` over the valid steps: it names the
     teacher trajectory each student mode is pulled towards."""
     batch = make_batch([make_scene(0), make_scene(1, num_agents=8)])
-    teacher, student = _sharp_teacher(make_model), make_model("proxy", seed=1)
+    teacher, student = _sharp_teacher(make_model), make_model("mapless", seed=1)
     distiller = Distiller.from_example(teacher, student, batch)
     assert distiller.output_kd is not None
     assert distiller.output_kd.mode_matching == "index"  # type: ignore[union-attr]

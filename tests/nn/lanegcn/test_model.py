@@ -41,7 +41,7 @@ def _count(module: torch.nn.Module) -> int:
 
 
 def test_parameter_counts_are_the_official_ones() -> None:
-    teacher, student = LaneGCN("lane"), LaneGCN("proxy")
+    teacher, student = LaneGCN("map"), LaneGCN("mapless")
     for name, count in MODULE_COUNTS.items():
         assert _count(getattr(teacher, name)) == count, name
     assert _count(teacher.variance_head) == VARIANCE_HEAD
@@ -69,7 +69,7 @@ def test_outputs_and_taps(
 ) -> None:
     graph = build_graph(make_scene(0, gone_agent=True))
     n = graph["agent"].num_nodes
-    for source in ("lane", "proxy"):
+    for source in ("map", "mapless"):
         model = make_model(source)
         with torch.no_grad(), TapRecorder(model) as taps:
             out = model(graph)
@@ -91,7 +91,7 @@ def _moved(scene: Scene, angle: float, shift: tuple[float, float]) -> Scene:
     )
 
 
-@pytest.mark.parametrize("source", ["lane", "proxy"])
+@pytest.mark.parametrize("source", ["map", "mapless"])
 def test_invariant_to_a_rigid_motion_of_the_world(
     source: str, make_scene: Callable[..., Scene], make_model: Callable[..., LaneGCN]
 ) -> None:
@@ -147,7 +147,7 @@ def test_a_batch_equals_its_scenes_one_by_one(
     assert lanes.shape[0] > 0 and torch.cdist(agents, lanes).min() > 100.0
     assert graphs[1]["lane", "successor", "lane"].edge_index.shape[1] == 0
     batch = next(iter(DataLoader(graphs, batch_size=len(graphs))))
-    for source in ("lane", "proxy"):
+    for source in ("map", "mapless"):
         model = make_model(source)
         with torch.no_grad():
             together = model(batch)
@@ -178,14 +178,14 @@ def test_map_inputs_and_errors(
     make_scene: Callable[..., Scene], make_model: Callable[..., LaneGCN]
 ) -> None:
     graph = build_graph(make_scene(0))
-    teacher, student = make_model("lane"), make_model("proxy")
+    teacher, student = make_model("map"), make_model("mapless")
     with pytest.raises(ValueError, match="needs 'lane' nodes.*lanes0"):
         teacher(mapless(graph))
     with torch.no_grad():
         assert torch.equal(student(graph)["loc"], student(mapless(graph))["loc"])
     with pytest.raises(ValueError, match="historical_steps=10"):
         make_model(historical_steps=10)(graph)
-    with pytest.raises(ValueError, match="map_source"):
+    with pytest.raises(ValueError, match="input"):
         LaneGCN("raster")
     graph["lane", "successor", "lane"].edge_index = torch.tensor([[0], [10_000]])
     with pytest.raises(ValueError, match="'lanes0'.*'successor'"):

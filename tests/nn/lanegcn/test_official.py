@@ -80,7 +80,7 @@ def test_strict_loading_errors(make_model: Callable[..., LaneGCN]) -> None:
 
 
 def test_mapless_student_skips_the_map_branch(make_model: Callable[..., LaneGCN]) -> None:
-    teacher, student = make_model("lane", seed=1), make_model("proxy", seed=2)
+    teacher, student = make_model("map", seed=1), make_model("mapless", seed=2)
     result = load_official_state_dict(student, local_to_official(teacher.state_dict()))
     assert result.missing_keys == [] and result.unexpected_keys == []
     assert {k.split(".")[0] for k in result.skipped_keys} == {"map_net", "a2m", "m2m", "m2a"}

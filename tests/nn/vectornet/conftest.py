@@ -66,10 +66,10 @@ def _batch_of(scenes: list[Scene]):
     return next(iter(DataLoader(graphs, batch_size=len(graphs))))
 
 
-def _model(map_source: str = "lane", **kwargs) -> VectorNet:
+def _model(input: str = "map", **kwargs) -> VectorNet:
     torch.manual_seed(0)
     kwargs.setdefault("historical_steps", T_OBS)
-    return VectorNet(map_source, embed_dim=32, future_steps=T_FUT, **kwargs).eval()
+    return VectorNet(input, embed_dim=32, future_steps=T_FUT, **kwargs).eval()
 
 
 @pytest.fixture
@@ -87,6 +87,6 @@ def batch_of() -> Callable[[list[Scene]], object]:
 
 @pytest.fixture
 def make_model() -> Callable[..., VectorNet]:
-    """``make_model(map_source="lane", **kwargs)``: an eval-mode VectorNet-32 for
+    """``make_model(input="map", **kwargs)``: an eval-mode VectorNet-32 for
     ``T_OBS`` / ``T_FUT`` with the weights of ``torch.manual_seed(0)``."""
     return _model

@@ -19,15 +19,15 @@ from fokd_pyg.scene import Scene
 T_OBS, T_FUT = 5, 6
 
 
-@pytest.mark.parametrize("map_source", ["lane", "proxy"])
+@pytest.mark.parametrize("input", ["map", "mapless"])
 def test_model_taps_satisfy_the_decomposition_on_random_scenes(
-    map_source: str,
+    input: str,
     random_scene: Callable[..., Scene],
     batch_of: Callable,
     make_model: Callable[..., VectorNet],
 ) -> None:
     data = batch_of([random_scene(s, num_agents=3 + s) for s in range(3)])
-    net = make_model(map_source)
+    net = make_model(input)
     with TapRecorder(net) as taps:
         net(data)
     _, out = net.encode(data)
@@ -52,26 +52,26 @@ def test_output_protocol_and_input_untouched(
     assert out["loc"].shape == (n, 6, T_FUT, 2) and out["scale"].shape == (n, 6, T_FUT, 2)
     assert out["pi"].shape == (n, 6) and (out["scale"] > 0).all()
     assert VectorNet.output_distribution == "gaussian"
-    assert net.requires_map and not make_model("proxy").requires_map
+    assert net.requires_map and not make_model("mapless").requires_map
     for key, value in before.items():
         assert torch.equal(data["agent"][key], value), key
-    with pytest.raises(ValueError, match="map_source"):
-        VectorNet("map")
+    with pytest.raises(ValueError, match="VectorNet: input must be 'map' or 'mapless', got 'lane'"):
+        VectorNet("lane")
     with pytest.raises(ValueError, match="future steps"):
         VectorNet(future_steps=T_FUT + 1, historical_steps=T_OBS)(data)
     with pytest.raises(ValueError, match=r"historical_steps=20\) got agent.x with 5 observed"):
         VectorNet(future_steps=T_FUT)(data)
 
 
-@pytest.mark.parametrize("map_source", ["lane", "proxy"])
+@pytest.mark.parametrize("input", ["map", "mapless"])
 def test_a_batch_predicts_like_its_scenes_one_by_one(
-    map_source: str,
+    input: str,
     random_scene: Callable[..., Scene],
     batch_of: Callable,
     make_model: Callable[..., VectorNet],
 ) -> None:
     scenes = [random_scene(20), random_scene(21, num_agents=3), random_scene(22, lane_lengths=())]
-    net = make_model(map_source)
+    net = make_model(input)
     with torch.no_grad():
         together = net(batch_of(scenes))
         alone = [net(build_graph(s)) for s in scenes]
@@ -109,14 +109,14 @@ def rigid(scene: Scene, angle: float, shift: tuple[float, float]) -> Scene:
     return moved
 
 
-@pytest.mark.parametrize("map_source", ["lane", "proxy"])
+@pytest.mark.parametrize("input", ["map", "mapless"])
 def test_outputs_are_invariant_to_a_rigid_motion_of_the_world(
-    map_source: str,
+    input: str,
     random_scene: Callable[..., Scene],
     make_model: Callable[..., VectorNet],
 ) -> None:
     scene = random_scene(8)
-    net = make_model(map_source)
+    net = make_model(input)
     with torch.no_grad():
         out = net(build_graph(scene))
         moved = net(build_graph(rigid(scene, 2.1, (37.0, -21.0))))
@@ -124,9 +124,9 @@ def test_outputs_are_invariant_to_a_rigid_motion_of_the_world(
         torch.testing.assert_close(moved[key], out[key], rtol=1e-4, atol=1e-4)
 
 
-@pytest.mark.parametrize("map_source", ["lane", "proxy"])
+@pytest.mark.parametrize("input", ["map", "mapless"])
 def test_permuting_agents_permutes_the_outputs(
-    map_source: str,
+    input: str,
     random_scene: Callable[..., Scene],
     make_model: Callable[..., VectorNet],
 ) -> None:
@@ -136,7 +136,7 @@ def test_permuting_agents_permutes_the_outputs(
     shuffled.positions, shuffled.valid = scene.positions[perm], scene.valid[perm]
     shuffled.agent_type = scene.agent_type[perm]
     shuffled.focal = int(np.flatnonzero(perm == scene.focal)[0])
-    net = make_model(map_source)
+    net = make_model(input)
     with torch.no_grad():
         out, new = net(build_graph(scene)), net(build_graph(shuffled))
     for key in ("loc", "scale", "pi"):
@@ -170,7 +170,7 @@ def test_mapless_student_ignores_lane_nodes(
     make_model: Callable[..., VectorNet],
 ) -> None:
     data = build_graph(random_scene(11))
-    net = make_model("proxy")
+    net = make_model("mapless")
     assert not any("lane" in name for name, _ in net.named_parameters())
     other = build_graph(random_scene(11, lane_lengths=(9, 1)))
     with torch.no_grad():
@@ -181,7 +181,7 @@ def test_mapless_student_ignores_lane_nodes(
 
 def test_parameter_counts_differ_by_the_lane_subgraph_and_the_second_branch() -> None:
     h = 64
-    teacher, student = VectorNet("lane", embed_dim=h), VectorNet("proxy", embed_dim=h)
+    teacher, student = VectorNet("map", embed_dim=h), VectorNet("mapless", embed_dim=h)
     count = lambda m: sum(p.numel() for p in m.parameters())  # noqa: E731
     # lane subgraph: Linear(9, H) + LN(H), then 2 x (Linear(2H, H) + LN(H))
     lane_subgraph = (9 * h + h + 2 * h) + 2 * (2 * h * h + h + 2 * h)
@@ -249,16 +249,16 @@ def _reframed(graph, angle: float, shift: tuple[float, float]):
     return moved
 
 
-@pytest.mark.parametrize("map_source", ["lane", "proxy"])
+@pytest.mark.parametrize("input", ["map", "mapless"])
 def test_focal_frame_makes_the_encoding_independent_of_the_scene_frame(
-    map_source: str,
+    input: str,
     random_scene: Callable[..., Scene],
     make_model: Callable[..., VectorNet],
 ) -> None:
     graph = build_graph(random_scene(21))
     other = _reframed(graph, 0.9, (12.0, -30.0))
-    focal = make_model(map_source, frame="focal")
-    scene = make_model(map_source, frame="scene")
+    focal = make_model(input, frame="focal")
+    scene = make_model(input, frame="scene")
     with torch.no_grad():
         for key, value in focal(graph).items():
             torch.testing.assert_close(focal(other)[key], value, rtol=1e-4, atol=1e-4)
@@ -280,15 +280,15 @@ def _zoomed(graph, factor: float):
     return moved
 
 
-@pytest.mark.parametrize("map_source", ["lane", "proxy"])
+@pytest.mark.parametrize("input", ["map", "mapless"])
 def test_length_scale_divides_every_coordinate_before_the_subgraphs(
-    map_source: str,
+    input: str,
     random_scene: Callable[..., Scene],
     make_model: Callable[..., VectorNet],
 ) -> None:
     graph = build_graph(random_scene(22))
-    metres = make_model(map_source)
-    decimetres = make_model(map_source, length_scale=10.0)
+    metres = make_model(input)
+    decimetres = make_model(input, length_scale=10.0)
     decimetres.load_state_dict(metres.state_dict())
     zoomed = _zoomed(graph, 10.0)
     with torch.no_grad():
