@@ -73,6 +73,9 @@ def main() -> None:
     )
     parser.add_argument("--batch-size", type=int, default=32)
     parser.add_argument("--lr", type=float, default=5e-4, help="peak learning rate (cosine)")
+    parser.add_argument(
+        "--warmup-epochs", type=float, default=0.0, help="linear learning-rate warm-up (epochs)"
+    )
     parser.add_argument("--seeds", default="0", help="comma-separated, e.g. 0,1,2")
     parser.add_argument("--limit", type=int, default=None, help="first N training scenes")
     parser.add_argument("--val-limit", type=int, default=None)
@@ -148,6 +151,7 @@ def main() -> None:
             epochs=args.epochs,
             batch_size=args.batch_size,
             lr=args.lr,
+            warmup_epochs=args.warmup_epochs,
             seed=seed,
             model_kwargs=json.loads(args.model_kwargs),
             device=args.device,
