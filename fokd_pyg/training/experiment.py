@@ -46,10 +46,13 @@ ABLATIONS: dict[str, dict[str, Any]] = {
 
 #: Further student variants for ``distill_efficacy.py --variants``: ``no KD`` trains on
 #: ``L_pred`` alone, the control of ``--init-from-teacher`` (what the teacher's weights
-#: give without any distillation loss).
+#: give without any distillation loss); ``self-distilled`` is the FOKD recipe with the
+#: comparison's mapless run as the teacher (trained as long as the map teacher): what
+#: distillation gives without any map, so that FOKD's lead over it is the map's share.
 VARIANTS: dict[str, dict[str, Any]] = {
     **ABLATIONS,
     "no KD": {"feature_kd": False, "output_kd": False},
+    "self-distilled": {"mapless_teacher": True},
 }
 
 
@@ -247,17 +250,23 @@ def compare(
 
     runs: dict[str, dict[str, Any]] = {}
     teacher_cfg = teacher_config(base, root, teacher_epochs)
-    runs["teacher"] = {
-        "seconds": _run_one(teacher_cfg, None),
-        "ckpt": str(Path(teacher_cfg.out) / "last.pt"),
-    }
-    log(f"teacher: trained in {runs['teacher']['seconds']:.0f} s")
-    pending: dict[str, tuple[TrainConfig, DistillOptions | None]] = {
-        "mapless": (replace(base, input="mapless", out=str(folder("mapless"))), None)
-    }
-    for name, flags in (variants if variants is not None else {"FOKD": {}}).items():
+    mapless_cfg = replace(base, input="mapless", out=str(folder("mapless")))
+    chosen = variants if variants is not None else {"FOKD": {}}
+    # a self-distilled student needs the mapless run as its teacher: train it with the
+    # teacher, before the students
+    first: dict[str, tuple[TrainConfig, DistillOptions | None]] = {"teacher": (teacher_cfg, None)}
+    if any(flags.get("mapless_teacher") for flags in chosen.values()):
+        first["mapless"] = (mapless_cfg, None)
+    seconds = _run_all(first, jobs, base.threads, log)
+    for name, (cfg, _) in first.items():
+        runs[name] = {"seconds": seconds[name], "ckpt": str(Path(cfg.out) / "last.pt")}
+    pending: dict[str, tuple[TrainConfig, DistillOptions | None]] = {}
+    if "mapless" not in runs:
+        pending["mapless"] = (mapless_cfg, None)
+    for name, flags in chosen.items():
+        source = "mapless" if flags.get("mapless_teacher") else "teacher"
         options = DistillOptions(
-            teacher=runs["teacher"]["ckpt"], **{**(distill_options or {}), **flags}
+            teacher=runs[source]["ckpt"], **{**(distill_options or {}), **flags}
         )
         pending[name] = (replace(base, out=str(folder(name, suffix))), options)
     ckpts = {name: str(Path(cfg.out) / "last.pt") for name, (cfg, _) in pending.items()}

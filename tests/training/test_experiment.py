@@ -10,6 +10,7 @@ import pytest
 from fokd_pyg.training import TrainConfig, train
 from fokd_pyg.training.checkpoint import load_checkpoint, save_checkpoint
 from fokd_pyg.training.experiment import (
+    VARIANTS,
     compare,
     gap_closed,
     reusable_run,
@@ -153,3 +154,17 @@ def test_compare_with_a_longer_trained_teacher_shares_only_the_mapless_run(
     again = compare(base, VAL, tmp_path / "runs", log=lambda _: None)
     assert all(entry["seconds"] == 0 for entry in again.values())
     assert again["FOKD"]["metrics"] == default["FOKD"]["metrics"]
+
+
+def test_the_self_distilled_control_distils_from_the_mapless_run(tmp_path: Path) -> None:
+    base = _base(tmp_path)
+    chosen = {"FOKD": {}, "self-distilled": VARIANTS["self-distilled"]}
+    runs = compare(base, VAL, tmp_path / "runs", chosen, log=lambda _: None)
+    assert set(runs) == {"teacher", "mapless", "FOKD", "self-distilled"}
+    control = load_checkpoint(runs["self-distilled"]["ckpt"])["config"]["distill"]
+    assert control["teacher"] == runs["mapless"]["ckpt"] and control["mapless_teacher"]
+    fokd = load_checkpoint(runs["FOKD"]["ckpt"])["config"]["distill"]
+    assert fokd["teacher"] == runs["teacher"]["ckpt"] and not fokd["mapless_teacher"]
+    assert Path(runs["self-distilled"]["ckpt"]).parent.name == "self-distilled"
+    assert runs["self-distilled"]["metrics"] != runs["FOKD"]["metrics"]
+    assert set(runs["self-distilled"]["gap_closed"]) == set(runs["FOKD"]["gap_closed"])
