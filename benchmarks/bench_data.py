@@ -71,8 +71,8 @@ def naive_radius_edges(scene: Scene, radius: float = 50.0) -> tuple[set, set]:
     origin, theta = scene_frame(scene)
     c, s = np.cos(theta), np.sin(theta)
     rot = np.array([[c, s], [-s, c]])
-    cur = scene.num_obs - 1
-    keep = [i for i in range(scene.num_agents) if scene.valid[i, : scene.num_obs].any()]
+    cur = scene.historical_steps - 1
+    keep = [i for i in range(scene.num_agents) if scene.valid[i, : scene.historical_steps].any()]
     agents = [(k, rot @ (scene.positions[i, cur] - origin)) for k, i in enumerate(keep)]
     agents = [(k, p) for k, p in agents if scene.valid[keep[k], cur]]
     lanes = [rot @ (p - origin) for p in scene.lane_start.astype(np.float64)]
@@ -83,7 +83,7 @@ def naive_radius_edges(scene: Scene, radius: float = 50.0) -> tuple[set, set]:
                 lane_edges.add((j, k))
     proxies = []
     for k, i in enumerate(keep):
-        for t in range(1, scene.num_obs):
+        for t in range(1, scene.historical_steps):
             if scene.valid[i, t] and scene.valid[i, t - 1]:
                 proxies.append((k, rot @ (scene.positions[i, t - 1] - origin)))
     proxy_edges = set()

@@ -27,7 +27,7 @@ def _future_turn(scene: Any) -> float:
     """Heading change (radians) of the focal agent over its future: picks a scene to draw."""
     import numpy as np
 
-    track = scene.positions[scene.focal, scene.num_obs - 2 :]
+    track = scene.positions[scene.focal, scene.historical_steps - 2 :]
     steps = np.diff(track, axis=0)
     if len(steps) < 2 or np.linalg.norm(steps, axis=1).sum() < 15.0:
         return 0.0  # slow agents: headings are noise

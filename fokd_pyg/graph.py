@@ -68,7 +68,7 @@ def scene_frame(scene: Scene) -> tuple[np.ndarray, float]:
     has none).
     """
     ref = scene.av if scene.av is not None else scene.focal
-    cur = scene.num_obs - 1
+    cur = scene.historical_steps - 1
     origin = scene.positions[ref, cur].astype(np.float64)
     earlier = np.flatnonzero(scene.valid[ref, :cur])
     if earlier.size == 0:
@@ -126,7 +126,7 @@ def build_graph(
         raise ValueError(f"proxy_stride must be >= 1, got {proxy_stride}")
     if validate:
         scene.validate()
-    t_obs = scene.num_obs
+    t_obs = scene.historical_steps
     cur = t_obs - 1
     keep = np.flatnonzero(scene.valid[:, :t_obs].any(axis=1))
     valid = scene.valid[keep]
@@ -153,7 +153,7 @@ def build_graph(
 def _agent_nodes(
     data: SceneGraph, scene: Scene, keep: np.ndarray, pos: np.ndarray, valid: np.ndarray
 ) -> None:
-    t_obs = scene.num_obs
+    t_obs = scene.historical_steps
     cur = t_obs - 1
     n = keep.size
     padding = ~valid

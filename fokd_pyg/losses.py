@@ -196,7 +196,9 @@ def prediction_loss(
     return {"reg": reg, "cls": cls, "loss": reg + cls}
 
 
-def agent_frame_targets(batch: HeteroData, num_obs: int | None = None) -> tuple[Tensor, Tensor]:
+def agent_frame_targets(
+    batch: HeteroData, historical_steps: int | None = None
+) -> tuple[Tensor, Tensor]:
     """Targets of a :class:`~fokd_pyg.graph.SceneGraph` batch in each agent's own frame.
 
     ``agent.y`` (scene frame, relative to the current position) is rotated by minus each
@@ -206,7 +208,7 @@ def agent_frame_targets(batch: HeteroData, num_obs: int | None = None) -> tuple[
     Args:
         batch: A graph (or batch) with ``agent.y [N, T_fut, 2]``, ``agent.heading [N]``
             and ``agent.padding_mask [N, T_obs + T_fut]``.
-        num_obs: ``T_obs``; inferred from the shapes when None.
+        historical_steps: ``T_obs``; inferred from the shapes when None.
 
     Returns:
         ``(y [N, T_fut, 2], valid [N, T_fut])``.
@@ -214,7 +216,7 @@ def agent_frame_targets(batch: HeteroData, num_obs: int | None = None) -> tuple[
     agent = batch["agent"]  # type: ignore[index]
     y, heading, padding = agent.y, agent.heading, agent.padding_mask
     t_fut = y.shape[1]
-    t_obs = padding.shape[1] - t_fut if num_obs is None else num_obs
+    t_obs = padding.shape[1] - t_fut if historical_steps is None else historical_steps
     valid = ~padding[:, t_obs : t_obs + t_fut]
     cos, sin = torch.cos(heading).unsqueeze(-1), torch.sin(heading).unsqueeze(-1)
     rotated = torch.stack(

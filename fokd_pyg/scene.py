@@ -88,8 +88,9 @@ class Scene:
             values where ``valid`` is False are ignored.
         valid: ``[N, T]`` bool, True where a position was observed.
         agent_type: ``[N]`` int64 :class:`AgentType` codes.
-        focal: Index of the scored (focal) agent; must be observed at ``num_obs - 1``.
-        num_obs: Number of observed steps ``T_obs``; steps ``num_obs..T-1`` are future.
+        focal: Index of the scored (focal) agent; must be observed at ``historical_steps - 1``.
+        historical_steps: Number of observed steps ``T_obs``; steps
+            ``historical_steps..T-1`` are future (``future_steps`` of them).
         av: Index of the autonomous vehicle, or None when the source has none.
         scored: ``[N]`` bool, the agents a benchmark scores (Argoverse 2's scored and focal
             tracks); None: the focal agent alone.
@@ -112,7 +113,7 @@ class Scene:
     valid: np.ndarray
     agent_type: np.ndarray
     focal: int
-    num_obs: int
+    historical_steps: int
     av: int | None = None
     scored: np.ndarray | None = None
     lane_start: np.ndarray = field(default_factory=lambda: np.zeros((0, 2), np.float32))
@@ -135,8 +136,8 @@ class Scene:
         return int(self.positions.shape[1])
 
     @property
-    def num_future(self) -> int:
-        return self.num_steps - self.num_obs
+    def future_steps(self) -> int:
+        return self.num_steps - self.historical_steps
 
     @property
     def num_lanes(self) -> int:
@@ -167,7 +168,7 @@ class Scene:
 
     def _validate_extent(self) -> None:
         ref = self.av if self.av is not None else self.focal
-        cur = self.num_obs - 1
+        cur = self.historical_steps - 1
         origin = self.positions[ref, cur].astype(np.float64)
         where = (
             f"from the scene origin (agent {ref} at step {cur}); the bound is {MAX_EXTENT_M:g} m"
@@ -200,9 +201,13 @@ class Scene:
             raise self.error("valid", f"expected [{n}, {t}], got {_shape(valid)}")
         if valid.dtype != np.bool_:
             raise self.error("valid", f"expected bool, got {valid.dtype}")
-        if not isinstance(self.num_obs, (int, np.integer)) or not 1 <= self.num_obs < t:
+        if (
+            not isinstance(self.historical_steps, (int, np.integer))
+            or not 1 <= self.historical_steps < t
+        ):
             raise self.error(
-                "num_obs", f"must be in [1, {t - 1}] for {t} steps, got {self.num_obs}"
+                "historical_steps",
+                f"must be in [1, {t - 1}] for {t} steps, got {self.historical_steps}",
             )
         bad = valid & ~np.isfinite(pos).all(axis=-1)
         if bad.any():
@@ -234,9 +239,10 @@ class Scene:
             return
         if not isinstance(index, (int, np.integer)) or not 0 <= index < self.num_agents:
             raise self.error(name, f"index {index} out of range for {self.num_agents} agents")
-        if not self.valid[index, self.num_obs - 1]:
+        if not self.valid[index, self.historical_steps - 1]:
             raise self.error(
-                name, f"agent {index} is not observed at the current step {self.num_obs - 1}"
+                name,
+                f"agent {index} is not observed at the current step {self.historical_steps - 1}",
             )
 
     def _validate_lanes(self) -> None:

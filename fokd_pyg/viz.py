@@ -55,7 +55,7 @@ def _frame(scene: Scene) -> tuple[np.ndarray, np.ndarray]:
 
 def _draw_scene(ax: Any, scene: Scene, extent: float, proxies: bool, future: bool) -> None:
     origin, rot = _frame(scene)
-    cur = scene.num_obs - 1
+    cur = scene.historical_steps - 1
     pos = (scene.positions.astype(np.float64) - origin) @ rot
     centre = pos[scene.focal, cur]
     if scene.has_map:
@@ -67,15 +67,15 @@ def _draw_scene(ax: Any, scene: Scene, extent: float, proxies: bool, future: boo
             style = "--" if scene.traffic_control[i] else "-"
             ax.plot(*np.stack([start[i], end[i]]).T, style, color=colour, lw=width, zorder=1)
     for a in range(scene.num_agents):
-        obs = scene.valid[a, : scene.num_obs]
+        obs = scene.valid[a, : scene.historical_steps]
         colour = _agent_colour(scene, a)
         if obs.any():
-            ax.plot(*pos[a, : scene.num_obs][obs].T, "-", color=colour, lw=1.8, zorder=3)
+            ax.plot(*pos[a, : scene.historical_steps][obs].T, "-", color=colour, lw=1.8, zorder=3)
         if scene.valid[a, cur]:
             ax.plot(*pos[a, cur], "o", color=colour, ms=4 if a != scene.focal else 6, zorder=4)
-        fut = scene.valid[a, scene.num_obs :]
+        fut = scene.valid[a, scene.historical_steps :]
         if future and fut.any():
-            ax.plot(*pos[a, scene.num_obs :][fut].T, ":", color=colour, lw=1.4, zorder=3)
+            ax.plot(*pos[a, scene.historical_steps :][fut].T, ":", color=colour, lw=1.4, zorder=3)
         if proxies and obs.sum() > 1 and a != scene.focal:
             steps = np.flatnonzero(obs[1:] & obs[:-1]) + 1
             p0, d = pos[a, steps - 1], pos[a, steps] - pos[a, steps - 1]
@@ -205,8 +205,8 @@ def plot_scene(
 def focal_errors(scene: Scene, traj: np.ndarray) -> tuple[float, float]:
     """minADE and minFDE (metres, minimum-FDE mode) of modes ``traj [K, T_fut, 2]`` (world
     frame) against the focal agent's future, over its observed future steps."""
-    truth = scene.positions[scene.focal, scene.num_obs :].astype(np.float64)
-    valid = scene.valid[scene.focal, scene.num_obs :]
+    truth = scene.positions[scene.focal, scene.historical_steps :].astype(np.float64)
+    valid = scene.valid[scene.focal, scene.historical_steps :]
     dist = np.linalg.norm(np.asarray(traj, np.float64) - truth[None], axis=-1)  # [K, T]
     last = int(np.flatnonzero(valid)[-1]) if valid.any() else dist.shape[1] - 1
     best = int(np.argmin(dist[:, last]))
@@ -256,14 +256,16 @@ def plot_predictions(
     axes = axes[0]
     norm = colors.Normalize(vmin=0.0, vmax=max(float(np.max(p)) for _, p in predictions.values()))
     cmap = colormaps["viridis_r"]
-    truth = (scene.positions[scene.focal, scene.num_obs :].astype(np.float64) - origin) @ rot
-    valid = scene.valid[scene.focal, scene.num_obs :]
+    truth = (
+        scene.positions[scene.focal, scene.historical_steps :].astype(np.float64) - origin
+    ) @ rot
+    valid = scene.valid[scene.focal, scene.historical_steps :]
     if extent is None:
         focal = (scene.positions[scene.focal].astype(np.float64) - origin) @ rot
         seen = focal[scene.valid[scene.focal]]
         modes = [(np.asarray(t, np.float64) - origin) @ rot for t, _ in predictions.values()]
         points = np.concatenate([seen, *(m.reshape(-1, 2) for m in modes)])
-        centre = focal[scene.num_obs - 1]
+        centre = focal[scene.historical_steps - 1]
         extent = max(20.0, 1.15 * float(np.abs(points - centre).max()))
     any_proxies = False
     for ax, (name, (traj, prob)) in zip(axes, predictions.items()):

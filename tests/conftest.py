@@ -59,7 +59,7 @@ def _write_random_scenes(folder: Path, count: int, agents: int = 5, seed: int = 
                 valid=np.ones((agents, 50), bool),
                 agent_type=np.zeros(agents, np.int64),
                 focal=0,
-                num_obs=20,
+                historical_steps=20,
                 lane_start=rng.uniform(-40, 40, (lanes, 2)).astype(np.float32),
                 lane_vector=rng.normal(size=(lanes, 2)).astype(np.float32),
                 lane_id=np.arange(lanes) // 5,

@@ -26,9 +26,9 @@ class _Oracle(nn.Module):
 def test_oracle_prediction_lands_on_the_world_frame_future() -> None:
     scene = SyntheticTown(scenes=3, seed=5)[2]
     world, prob = focal_prediction(_Oracle(), scene, TrainConfig())
-    truth = scene.positions[scene.focal, scene.num_obs :]
+    truth = scene.positions[scene.focal, scene.historical_steps :]
     np.testing.assert_allclose(world[0], truth, atol=2e-3)
-    current = scene.positions[scene.focal, scene.num_obs - 1]
+    current = scene.positions[scene.focal, scene.historical_steps - 1]
     np.testing.assert_allclose(world[1], np.broadcast_to(current, truth.shape), atol=2e-3)
     assert prob.shape == (3,) and abs(prob.sum() - 1) < 1e-6 and prob[0] > prob[1]
 

@@ -11,7 +11,7 @@ from fokd_pyg.scene import AgentType, Scene, SceneError
 
 
 def make_scene(
-    num_agents: int = 3, num_steps: int = 50, num_obs: int = 20, num_lanes: int = 4
+    num_agents: int = 3, num_steps: int = 50, historical_steps: int = 20, num_lanes: int = 4
 ) -> Scene:
     rng = np.random.default_rng(0)
     positions = np.cumsum(rng.normal(size=(num_agents, num_steps, 2)), axis=1).astype(np.float32)
@@ -21,7 +21,7 @@ def make_scene(
         valid=np.ones((num_agents, num_steps), bool),
         agent_type=np.zeros(num_agents, np.int64),
         focal=0,
-        num_obs=num_obs,
+        historical_steps=historical_steps,
         lane_start=rng.normal(size=(num_lanes, 2)).astype(np.float32),
         lane_vector=np.ones((num_lanes, 2), np.float32),
         lane_id=np.arange(num_lanes),
@@ -36,7 +36,12 @@ def make_scene(
 def test_valid_scene_passes_and_chains() -> None:
     scene = make_scene()
     assert scene.validate() is scene
-    assert (scene.num_agents, scene.num_steps, scene.num_future, scene.num_lanes) == (3, 50, 30, 4)
+    assert (scene.num_agents, scene.num_steps, scene.future_steps, scene.num_lanes) == (
+        3,
+        50,
+        30,
+        4,
+    )
 
 
 def _expect(scene: Scene, field: str) -> SceneError:
@@ -86,11 +91,11 @@ def test_av_checked_like_focal() -> None:
     _expect(scene, "av")
 
 
-@pytest.mark.parametrize("num_obs", [0, 50, 51])
-def test_step_counts_must_be_consistent(num_obs: int) -> None:
+@pytest.mark.parametrize("historical_steps", [0, 50, 51])
+def test_step_counts_must_be_consistent(historical_steps: int) -> None:
     scene = make_scene()
-    scene.num_obs = num_obs
-    _expect(scene, "num_obs")
+    scene.historical_steps = historical_steps
+    _expect(scene, "historical_steps")
 
 
 def test_wrong_shapes_and_dtypes() -> None:
@@ -129,17 +134,17 @@ def test_lane_errors() -> None:
 @settings(max_examples=60, deadline=None)
 @given(
     num_agents=st.integers(1, 6),
-    num_obs=st.integers(2, 10),
-    num_future=st.integers(1, 10),
+    historical_steps=st.integers(2, 10),
+    future_steps=st.integers(1, 10),
     drop=st.lists(st.tuples(st.integers(0, 5), st.integers(0, 19)), max_size=20),
 )
 def test_property_valid_scenes_pass(
-    num_agents: int, num_obs: int, num_future: int, drop: list[tuple[int, int]]
+    num_agents: int, historical_steps: int, future_steps: int, drop: list[tuple[int, int]]
 ) -> None:
     """Any scene whose focal is observed now, with NaNs only where unobserved, is valid."""
-    scene = make_scene(num_agents, num_obs + num_future, num_obs)
+    scene = make_scene(num_agents, historical_steps + future_steps, historical_steps)
     for a, t in drop:
-        if a < num_agents and t < scene.num_steps and not (a == 0 and t == num_obs - 1):
+        if a < num_agents and t < scene.num_steps and not (a == 0 and t == historical_steps - 1):
             scene.valid[a, t] = False
             scene.positions[a, t] = np.nan
     scene.validate()
@@ -154,7 +159,7 @@ def test_property_valid_scenes_pass(
 def test_property_any_non_finite_valid_position_is_caught(
     agent: int, step: int, value: float
 ) -> None:
-    scene = make_scene(num_agents=6, num_steps=30, num_obs=10)
+    scene = make_scene(num_agents=6, num_steps=30, historical_steps=10)
     scene.positions[agent, step, step % 2] = value
     with pytest.raises(SceneError) as info:
         scene.validate()
@@ -191,7 +196,7 @@ def test_coordinates_beyond_the_extent_bound_are_rejected_naming_the_field() -> 
     from fokd_pyg.scene import MAX_EXTENT_M
 
     scene = make_scene()
-    origin = scene.positions[0, scene.num_obs - 1]
+    origin = scene.positions[0, scene.historical_steps - 1]
     scene.positions[2, 40] = origin + [0, MAX_EXTENT_M + 1]
     assert "agent 2 at step 40" in str(_expect(scene, "positions"))
     scene.valid[2, 40] = False  # an unobserved step is not checked

@@ -19,8 +19,8 @@ def _scene():
 
 def test_focal_errors_by_hand() -> None:
     scene = _scene()
-    truth = scene.positions[scene.focal, scene.num_obs :].astype(np.float64)
-    valid = scene.valid[scene.focal, scene.num_obs :]
+    truth = scene.positions[scene.focal, scene.historical_steps :].astype(np.float64)
+    valid = scene.valid[scene.focal, scene.historical_steps :]
     last = int(np.flatnonzero(valid)[-1])
     shifted = truth + np.array([3.0, 4.0])  # 5 m off at every step
     exact = truth.copy()
@@ -33,7 +33,7 @@ def test_plots_write_images_with_legends(tmp_path: Path) -> None:
     import matplotlib.pyplot as plt
 
     scene = _scene()
-    truth = scene.positions[scene.focal, scene.num_obs :]
+    truth = scene.positions[scene.focal, scene.historical_steps :]
     modes = truth[None] + np.linspace(-2, 2, 6)[:, None, None]
     prob = np.full(6, 1 / 6)
     made: list = []
@@ -68,7 +68,7 @@ def test_a_goal_heat_map_is_drawn_under_the_modes_of_its_panel(tmp_path: Path) -
     from fokd_pyg.viz import HEATMAP_LABEL
 
     scene = _scene()
-    truth = scene.positions[scene.focal, scene.num_obs :]
+    truth = scene.positions[scene.focal, scene.historical_steps :]
     modes = truth[None] + np.linspace(-2, 2, 6)[:, None, None]
     prob = np.full(6, 1 / 6)
     goals = truth[-1] + np.stack(np.meshgrid(np.arange(-5, 5), np.arange(-5, 5)), -1).reshape(-1, 2)

@@ -8,7 +8,7 @@ arrays over all scenes of a split, cut into scenes by ``agent_ptr`` / ``lane_ptr
 What a scene holds, and the choices made where the source is silent:
 
 * agents: ``positions [N, 50, 2]`` float32 in the file's frame (city XY minus the scene's
-  ``origin``, not rotated), ``valid [N, 50]``; ``num_obs = 20``, ``dt = 0.1``.
+  ``origin``, not rotated), ``valid [N, 50]``; ``historical_steps = 20``, ``dt = 0.1``.
 * ``focal = 0``: agent 0 of every scene is the Argoverse "AGENT" track.
 * ``av = None``: the file has no AV flag (agent 1 is often, but not always, the AV), so
   the scene frame centres on the focal agent instead of guessing.
@@ -217,7 +217,7 @@ class Argoverse1Mini:
             valid=d["agent_valid"][a0:a1].copy(),
             agent_type=np.full(a1 - a0, AgentType.VEHICLE, np.int64),
             focal=0,
-            num_obs=NUM_OBS,
+            historical_steps=NUM_OBS,
             av=None,
             lane_start=lane_start,
             lane_vector=lane_vector,

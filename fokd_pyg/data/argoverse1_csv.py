@@ -44,7 +44,7 @@ def parse_argoverse1_csv(
     path: str | os.PathLike[str],
     scene_id: str | None = None,
     num_steps: int = 50,
-    num_obs: int = 20,
+    historical_steps: int = 20,
     dt: float = 0.1,
     tolerance: float = 0.02,
 ) -> Scene:
@@ -54,7 +54,7 @@ def parse_argoverse1_csv(
         path: the ``<seq_id>.csv`` file.
         scene_id: name of the scene; default ``f"av1-csv-{seq_id}"``.
         num_steps: number of distinct timestamps the file must have.
-        num_obs: observed steps (the rest are future).
+        historical_steps: observed steps (the rest are future).
         dt: expected seconds between consecutive timestamps.
         tolerance: largest accepted deviation from ``dt`` [s].
 
@@ -155,7 +155,7 @@ def parse_argoverse1_csv(
         valid=valid,
         agent_type=np.full(n, AgentType.VEHICLE, np.int64),
         focal=0,
-        num_obs=num_obs,
+        historical_steps=historical_steps,
         av=1 if by_role["AV"] else None,
         dt=dt,
         city=cities.pop(),

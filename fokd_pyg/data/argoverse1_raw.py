@@ -189,7 +189,7 @@ class Argoverse1:
             path, scene_id=f"av1-{self.split}-{path.stem}", tolerance=self.tolerance
         )
         vm = self._map(scene)
-        origin = scene.positions[scene.focal, scene.num_obs - 1]
+        origin = scene.positions[scene.focal, scene.historical_steps - 1]
         lanes = vm.lanes_in_box(origin, self.half_size)
         for name, value in scene_lanes(vm, lanes).items():
             setattr(scene, name, value)

@@ -12,7 +12,7 @@ reader is tested against: both give equal scenes, array for array.
 Agents (``N`` tracks, sorted by track id, the order av2 returns them in):
 
 * ``positions [N, 110, 2]`` float64 city XY at each state's ``timestep``; ``valid`` where
-  a state exists. ``num_obs = 50``, ``dt = 0.1``. A test-split scenario (50 steps) gets
+  a state exists. ``historical_steps = 50``, ``dt = 0.1``. A test-split scenario (50 steps) gets
   an all-unobserved future.
 * ``agent_type`` from the track's object type: vehicle -> VEHICLE, pedestrian ->
   PEDESTRIAN, motorcyclist / cyclist -> CYCLIST, bus -> BUS, static / background /
@@ -360,7 +360,7 @@ def load_scenario(
     map_json: str | os.PathLike[str],
     turn_threshold_deg: float = 30.0,
     num_steps: int = NUM_STEPS,
-    num_obs: int = NUM_OBS,
+    historical_steps: int = NUM_OBS,
     reader: str = "direct",
 ) -> Av2Scenario:
     """Read one Argoverse 2 scenario and its map into a validated scene.
@@ -370,7 +370,7 @@ def load_scenario(
         map_json: ``log_map_archive_<id>.json``.
         turn_threshold_deg: heading change that makes a lane a left / right turn.
         num_steps: steps of the scene (110 = 11 s at 10 Hz).
-        num_obs: observed steps.
+        historical_steps: observed steps.
         reader: ``"direct"`` (pyarrow and json) or ``"av2"`` (av2's loaders).
 
     Raises:
@@ -392,7 +392,7 @@ def load_scenario(
     scene = Scene(
         scene_id=sid,
         scored=np.isin(category, SCORED_CATEGORIES),
-        num_obs=num_obs,
+        historical_steps=historical_steps,
         dt=0.1,
         city=city,
         source=str(parquet),

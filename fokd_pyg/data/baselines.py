@@ -31,7 +31,7 @@ def current_state(scene: Scene, agent: int | None = None) -> tuple[int, np.ndarr
             observed step.
     """
     agent = scene.focal if agent is None else int(agent)
-    cur = scene.num_obs - 1
+    cur = scene.historical_steps - 1
     if not scene.valid[agent, cur]:
         raise scene.error("valid", f"agent {agent} is not observed at the current step {cur}")
     earlier = np.flatnonzero(scene.valid[agent, :cur])
@@ -45,7 +45,7 @@ def current_state(scene: Scene, agent: int | None = None) -> tuple[int, np.ndarr
 def constant_velocity(scene: Scene, agent: int | None = None) -> np.ndarray:
     """``[T_fut, 2]`` future positions at the last observed velocity (default: focal)."""
     _, pos, vel = current_state(scene, agent)
-    steps = np.arange(1, scene.num_future + 1, dtype=np.float64)[:, None]
+    steps = np.arange(1, scene.future_steps + 1, dtype=np.float64)[:, None]
     return pos + steps * vel
 
 
@@ -121,7 +121,7 @@ def map_oracle(
     """
     successors = _successor_lists(scene)
     agent, pos, vel = current_state(scene, agent)
-    steps = scene.num_future
+    steps = scene.future_steps
     speed = float(np.linalg.norm(vel))
     cv = pos + np.arange(1, steps + 1)[:, None] * vel
     if speed < 1e-3:
@@ -153,8 +153,8 @@ def map_oracle(
 
 def _target(scene: Scene, agent: int) -> tuple[np.ndarray | None, int]:
     """The agent's last observed future position and its future step index."""
-    fut = np.flatnonzero(scene.valid[agent, scene.num_obs :])
+    fut = np.flatnonzero(scene.valid[agent, scene.historical_steps :])
     if fut.size == 0:
-        return None, scene.num_future - 1
+        return None, scene.future_steps - 1
     k = int(fut[-1])
-    return scene.positions[agent, scene.num_obs + k].astype(np.float64), k
+    return scene.positions[agent, scene.historical_steps + k].astype(np.float64), k

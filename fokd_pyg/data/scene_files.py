@@ -39,7 +39,7 @@ def save_scene(path: str | os.PathLike[str], scene: Scene) -> Path:
     if scene.scored is not None:
         arrays["scored"] = scene.scored
     arrays["meta_int"] = np.array(
-        [scene.focal, -1 if scene.av is None else scene.av, scene.num_obs], np.int64
+        [scene.focal, -1 if scene.av is None else scene.av, scene.historical_steps], np.int64
     )
     arrays["meta_dt"] = np.array(scene.dt, np.float64)
     arrays["meta_str"] = np.array([str(scene.scene_id), scene.city])
@@ -59,13 +59,13 @@ def load_scene(path: str | os.PathLike[str]) -> Scene:
     missing = [k for k in (*_ARRAYS, "meta_int", "meta_dt", "meta_str") if k not in d]
     if missing:
         raise SceneError(path.stem, missing[0], "missing from the scene file", str(path))
-    focal, av, num_obs = (int(v) for v in d["meta_int"])
+    focal, av, historical_steps = (int(v) for v in d["meta_int"])
     edges = {rel: d[f"lane_edges_{rel}"] for rel in LANE_EDGE_TYPES if f"lane_edges_{rel}" in d}
     return Scene(
         scene_id=str(d["meta_str"][0]),
         focal=focal,
         av=None if av < 0 else av,
-        num_obs=num_obs,
+        historical_steps=historical_steps,
         dt=float(d["meta_dt"]),
         city=str(d["meta_str"][1]),
         lane_edges=edges,

@@ -73,20 +73,20 @@ def trajectory_errors(
 ) -> tuple[float, float]:
     """``(ADE, FDE)`` of ``pred [T_fut, 2]`` against the agent's valid future steps."""
     agent = scene.focal if agent is None else agent
-    ok = scene.valid[agent, scene.num_obs :]
+    ok = scene.valid[agent, scene.historical_steps :]
     if not ok.any():
         return float("nan"), float("nan")
-    err = np.linalg.norm(pred - scene.positions[agent, scene.num_obs :], axis=1)
+    err = np.linalg.norm(pred - scene.positions[agent, scene.historical_steps :], axis=1)
     return float(err[ok].mean()), float(err[np.flatnonzero(ok)[-1]])
 
 
-def turning_mask(positions: np.ndarray, valid: np.ndarray, num_obs: int) -> np.ndarray:
+def turning_mask(positions: np.ndarray, valid: np.ndarray, historical_steps: int) -> np.ndarray:
     """``[N]`` bool: whose future turns or curves, for tracks ``[N, T, 2]`` with
     ``valid [N, T]`` (see the module docstring for the definition)."""
     pos = positions.astype(np.float64)
-    cur = num_obs - 1
+    cur = historical_steps - 1
     n, t = valid.shape
-    if cur < _CHORD or t <= num_obs:
+    if cur < _CHORD or t <= historical_steps:
         return np.zeros(n, bool)
     now = pos[:, cur] - pos[:, cur - _CHORD]
     now_ok = valid[:, cur] & valid[:, cur - _CHORD] & ((now**2).sum(-1) >= 1.0)
@@ -104,13 +104,13 @@ def turns(scene: Scene, agent: int | None = None) -> bool:
     """Whether the agent's future turns or curves (see the module docstring)."""
     agent = scene.focal if agent is None else agent
     sl = slice(agent, agent + 1)
-    return bool(turning_mask(scene.positions[sl], scene.valid[sl], scene.num_obs)[0])
+    return bool(turning_mask(scene.positions[sl], scene.valid[sl], scene.historical_steps)[0])
 
 
 def proxy_coverage(scene: Scene, radius: float = 2.0, max_angle: float = 30.0) -> float:
     """Share of the focal's valid future positions covered by other agents' observed
     displacements (see the module docstring); NaN without a valid future."""
-    f, t_obs = scene.focal, scene.num_obs
+    f, t_obs = scene.focal, scene.historical_steps
     fut = np.flatnonzero(scene.valid[f, t_obs:]) + t_obs
     if fut.size == 0:
         return float("nan")

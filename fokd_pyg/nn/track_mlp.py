@@ -35,11 +35,11 @@ __all__ = ["TrackMLP", "lane_routes", "node_attributes"]
 NODE_ATTRIBUTES = 4
 
 
-def node_attributes(data: object, store: str, num_obs: int) -> Tensor:
+def node_attributes(data: object, store: str, historical_steps: int) -> Tensor:
     """``[M, 4]`` float attributes of the ``store`` nodes.
 
     Lanes: ``is_intersection``, ``traffic_control``, left turn, right turn (the sign of
-    ``turn_direction``). Proxies: age (steps before the current one over ``num_obs``),
+    ``turn_direction``). Proxies: age (steps before the current one over ``historical_steps``),
     then one-hot vehicle, pedestrian, cyclist. Zeros where the batch lacks a field.
     """
     nodes = data[store]  # type: ignore[index]
@@ -61,7 +61,9 @@ def node_attributes(data: object, store: str, num_obs: int) -> Tensor:
         ]
     else:
         step, kind = field("time_step"), field("agent_type")
-        age = (num_obs - 1 - step).float() / num_obs if step is not None else zeros
+        age = (
+            (historical_steps - 1 - step).float() / historical_steps if step is not None else zeros
+        )
         cols = [age] + [(kind == k).float() if kind is not None else zeros for k in (0, 1, 2)]
     return torch.stack(cols, dim=1)
 
@@ -324,8 +326,8 @@ class TrackMLP(nn.Module):
 
     def forward(self, data: object) -> dict[str, Tensor]:
         agent = data["agent"]  # type: ignore[index]
-        num_obs = agent.x.shape[1]
-        mask = ~agent.padding_mask[:, num_obs - 1]
+        historical_steps = agent.x.shape[1]
+        mask = ~agent.padding_mask[:, historical_steps - 1]
         local = to_agent_frame(agent.x, agent.heading)
         feat = self.tap_agent(self.history(local.flatten(1)), mask)
         mode_route = None
@@ -339,15 +341,19 @@ class TrackMLP(nn.Module):
             ctx = self.context(
                 data[store].position,  # type: ignore[index]
                 data[store].vector,  # type: ignore[index]
-                node_attributes(data, store, num_obs),
-                agent.pos[:, num_obs - 1],
+                node_attributes(data, store, historical_steps),
+                agent.pos[:, historical_steps - 1],
                 agent.heading,
                 feat,
                 data[store, "to", "agent"].edge_index,  # type: ignore[index]
             )
             if self.route_encoder is not None:
                 points, valid = lane_routes(
-                    data, agent.pos[:, num_obs - 1], agent.heading, self.routes, self.route_steps
+                    data,
+                    agent.pos[:, historical_steps - 1],
+                    agent.heading,
+                    self.routes,
+                    self.route_steps,
                 )
                 # every other point (about 4 m apart), in units of 10 m
                 emb = self.route_encoder(points[:, :, 1::2].flatten(2) / 10.0)

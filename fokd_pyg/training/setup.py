@@ -89,7 +89,7 @@ def load_dataset(
 def data_timing(source: SceneSource) -> tuple[int, int]:
     """Observed and future steps ``(T_obs, T_fut)`` of a source's scenes (its first one)."""
     scene = source[0]
-    return int(scene.num_obs), int(scene.num_future)
+    return int(scene.historical_steps), int(scene.future_steps)
 
 
 def with_data_timing(config: TrainConfig, source: SceneSource | None = None) -> TrainConfig:

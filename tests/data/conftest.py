@@ -26,7 +26,7 @@ def _random_scene(seed: int, t_obs: int = 4, t_fut: int = 3) -> Scene:
         valid=valid,
         agent_type=rng.integers(0, 3, n),
         focal=0,
-        num_obs=t_obs,
+        historical_steps=t_obs,
         av=None if seed % 3 else 0,
         lane_start=(rng.normal(size=(lanes, 2)) * 5).astype(np.float32),
         lane_vector=np.ones((lanes, 2), np.float32),

@@ -90,7 +90,7 @@ def test_scene_fields(val: Argoverse1Mini, val_path: Path) -> None:
         seq_id, n_agents = int(z["scene_id"][0]), int(z["agent_ptr"][1])
     assert scene.scene_id == f"av1-val-{seq_id}"
     assert scene.source == str(val_path.resolve())
-    assert (scene.num_agents, scene.num_steps, scene.num_obs) == (n_agents, 50, 20)
+    assert (scene.num_agents, scene.num_steps, scene.historical_steps) == (n_agents, 50, 20)
     assert scene.focal == 0 and scene.av is None and scene.dt == pytest.approx(0.1)
     # FORMAT.md: the focal agent is valid at all 50 steps and sits at (0, 0) at step 19.
     assert scene.valid[0].all()

@@ -61,7 +61,7 @@ def test_parse_hand_case(tmp_path: Path) -> None:
     path = _write_csv(tmp_path / "3861.csv", _tracks())
     scene = parse_argoverse1_csv(path)
     assert scene.scene_id == "av1-csv-3861" and scene.source == str(path) and scene.city == "MIA"
-    assert (scene.num_agents, scene.num_steps, scene.num_obs) == (3, 50, 20)
+    assert (scene.num_agents, scene.num_steps, scene.historical_steps) == (3, 50, 20)
     assert scene.focal == 0 and scene.av == 1  # AGENT first, AV second, then OTHERS
     assert not scene.has_map and (scene.agent_type == AgentType.VEHICLE).all()
     np.testing.assert_allclose(scene.positions[0, 19], [3019.0, 1436.25])

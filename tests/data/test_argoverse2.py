@@ -111,7 +111,7 @@ def test_turn_direction_hand_cases() -> None:
 def test_real_scenario_facts(real: Av2Scenario) -> None:
     scene = real.scene
     assert scene.scene_id == f"av2-{SCENARIO}" and scene.city == "austin"
-    assert (scene.num_agents, scene.num_steps, scene.num_obs) == (58, 110, 50)
+    assert (scene.num_agents, scene.num_steps, scene.historical_steps) == (58, 110, 50)
     assert real.track_ids[scene.focal] == "138951"
     assert scene.av is not None and real.track_ids[scene.av] == "AV"
     assert real.category[scene.focal] == 3  # TrackCategory.FOCAL_TRACK

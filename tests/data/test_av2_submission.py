@@ -43,7 +43,7 @@ def test_predict_writes_a_challenge_submission(
     assert np.isclose(prob.sum(), 1.0) and prob.shape == (6,)
     focal = tracks[scenario.track_ids[scene.focal]]
     assert focal.shape == (6, 60, 2)
-    now = scene.positions[scene.focal, scene.num_obs - 1]  # city frame
+    now = scene.positions[scene.focal, scene.historical_steps - 1]  # city frame
     assert np.linalg.norm(focal[:, 0] - now, axis=-1).max() < 20.0  # first step near it
     # the scene marks its scored tracks, and eval scores them all with --agents scored
     assert scene.scored is not None and scene.scored.sum() == len(scored) >= 1

@@ -52,7 +52,7 @@ def _fork() -> tuple[list[np.ndarray], list[tuple[int, int]]]:
     return [approach, straight, left], [(0, 1), (0, 2)]
 
 
-def _scene(track: np.ndarray, lanes: dict | None = None, num_obs: int = 20) -> Scene:
+def _scene(track: np.ndarray, lanes: dict | None = None, historical_steps: int = 20) -> Scene:
     n_steps = track.shape[0]
     other = track + np.array([0.0, 30.0])
     return Scene(
@@ -61,7 +61,7 @@ def _scene(track: np.ndarray, lanes: dict | None = None, num_obs: int = 20) -> S
         valid=np.ones((2, n_steps), bool),
         agent_type=np.zeros(2, np.int64),
         focal=0,
-        num_obs=num_obs,
+        historical_steps=historical_steps,
         **(lanes or {}),
     ).validate()
 
@@ -144,7 +144,7 @@ def test_map_oracle_on_argoverse2() -> None:
 
     scene = open_source(f"av2:{folder}")[0]
     pred = map_oracle(scene)
-    assert pred.shape == (scene.num_future, 2) and np.isfinite(pred).all()
-    truth = scene.positions[scene.focal, scene.num_obs :]
+    assert pred.shape == (scene.future_steps, 2) and np.isfinite(pred).all()
+    truth = scene.positions[scene.focal, scene.historical_steps :]
     cv = constant_velocity(scene)
     assert np.linalg.norm(pred[-1] - truth[-1]) < np.linalg.norm(cv[-1] - truth[-1])

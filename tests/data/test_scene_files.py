@@ -17,11 +17,11 @@ def test_round_trip_keeps_every_field(tmp_path: Path) -> None:
     back = load_scene(save_scene(tmp_path / "a.npz", scene))
     for name in ("positions", "valid", "agent_type", "lane_start", "lane_vector", "lane_id"):
         np.testing.assert_array_equal(getattr(back, name), getattr(scene, name))
-    assert (back.scene_id, back.focal, back.av, back.num_obs) == (
+    assert (back.scene_id, back.focal, back.av, back.historical_steps) == (
         scene.scene_id,
         scene.focal,
         scene.av,
-        scene.num_obs,
+        scene.historical_steps,
     )
     assert back.lane_edges.keys() == scene.lane_edges.keys()
     for rel, edges in scene.lane_edges.items():

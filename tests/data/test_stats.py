@@ -27,7 +27,7 @@ def _scene(tracks: list[np.ndarray], valid: np.ndarray | None = None, **lanes) -
         valid=np.ones(pos.shape[:2], bool) if valid is None else valid,
         agent_type=np.zeros(len(tracks), np.int64),
         focal=0,
-        num_obs=20,
+        historical_steps=20,
         **lanes,
     ).validate()
 

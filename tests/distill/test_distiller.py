@@ -44,7 +44,7 @@ def _scene(scene_id: str, shift: float = 0.0, t_obs: int = T_OBS, t_fut: int = T
         valid=valid,
         agent_type=np.array([0, 0, 1, 2], np.int64),
         focal=0,
-        num_obs=t_obs,
+        historical_steps=t_obs,
         av=0,
         lane_start=np.stack([np.arange(lanes) * 2.0 - 4.0, np.ones(lanes)], 1).astype(np.float32),
         lane_vector=np.tile(np.array([[2.0, 0.0]], np.float32), (lanes, 1)),

@@ -25,7 +25,7 @@ def _fork_scene(agent_y: float = 0.0, lanes: bool = True) -> Scene:
         valid=np.ones((1, 50), bool),
         agent_type=np.zeros(1, np.int64),
         focal=0,
-        num_obs=20,
+        historical_steps=20,
     )
     if not lanes:
         return scene.validate()

@@ -49,9 +49,12 @@ def _far_scene(tmp_path: Path, scene_folder: Callable[..., str], where: str) -> 
     path = sorted((tmp_path / "far").glob("*.npz"))[1]
     scene = load_scene(path)
     if where == "positions":
-        scene.positions[2, 5] = scene.positions[0, scene.num_obs - 1] + [MAX_EXTENT_M + 5, 0]
+        scene.positions[2, 5] = scene.positions[0, scene.historical_steps - 1] + [
+            MAX_EXTENT_M + 5,
+            0,
+        ]
     else:
-        scene.lane_start[4] = scene.positions[0, scene.num_obs - 1] + [0, 2 * MAX_EXTENT_M]
+        scene.lane_start[4] = scene.positions[0, scene.historical_steps - 1] + [0, 2 * MAX_EXTENT_M]
     save_scene(path, scene)
     return spec
 
@@ -75,7 +78,7 @@ def test_a_scene_just_inside_the_bound_passes(
     spec = scene_folder(tmp_path / "near", 1, agents=2)
     path = next((tmp_path / "near").glob("*.npz"))
     scene = load_scene(path)
-    scene.positions[1, 0] = scene.positions[0, scene.num_obs - 1] + [MAX_EXTENT_M - 1, 0]
+    scene.positions[1, 0] = scene.positions[0, scene.historical_steps - 1] + [MAX_EXTENT_M - 1, 0]
     save_scene(path, scene)
     assert open_source(spec)[0].scene_id == "r0"
 

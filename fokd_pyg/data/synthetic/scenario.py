@@ -25,8 +25,8 @@ __all__ = ["ScenarioConfig", "Town", "generate_scene"]
 class ScenarioConfig:
     """Scene recipe parameters (see :class:`~fokd_pyg.data.synthetic.SyntheticTown`)."""
 
-    num_obs: int = 20
-    num_future: int = 30
+    historical_steps: int = 20
+    future_steps: int = 30
     warmup: int = 20
     junction_share: float = 0.85
     turn_bias: float = 0.85
@@ -70,7 +70,7 @@ def _plan_focal(
         pool = turning if turning.size and rng.random() < cfg.turn_bias else succ
         conn = int(pool[int(rng.integers(len(pool)))])
         v = lm.speed_limit[lane] * rng.uniform(0.55, 1.0)
-        now = (cfg.warmup + cfg.num_obs) * dt  # seconds from the start to the current step
+        now = (cfg.warmup + cfg.historical_steps) * dt  # seconds from the start to the current step
         v_turn = min(v, lm.speed_limit[conn])
         brake = (v * v - v_turn * v_turn) / (2 * 2.0)  # metres spent slowing to v_turn
         if town.controlled[lm.junction[conn]]:
@@ -118,10 +118,10 @@ def generate_scene(
 ) -> Scene:
     dt = 0.1
     lm = town.lanes
-    total = cfg.warmup + cfg.num_obs + cfg.num_future
+    total = cfg.warmup + cfg.historical_steps + cfg.future_steps
     need = 16.0 * total * dt + 20.0
     focal_route, focal_v, focal_vdes = _plan_focal(cfg, town, rng, total)
-    centre = _point_on(focal_route, focal_v * (cfg.warmup + cfg.num_obs) * dt)
+    centre = _point_on(focal_route, focal_v * (cfg.warmup + cfg.historical_steps) * dt)
     routes = [focal_route]
     s0, v0, vdes, length = [0.0], [focal_v], [focal_vdes], [4.6]
     kinds = [AgentType.VEHICLE]
@@ -221,7 +221,7 @@ def generate_scene(
         still = np.repeat(np.asarray(parked)[:, None, :], t_steps, axis=1)
         positions = np.concatenate([positions, still])
         kinds_arr = np.concatenate([kinds_arr, np.zeros(len(parked), np.int64)])
-    cur = cfg.num_obs - 1
+    cur = cfg.historical_steps - 1
     focal = _choose_focal(cfg, positions, num_moving_vehicles, kinds_arr, rng)
     # The AV: the moving vehicle closest to the focal agent at the current step.
     gap = np.linalg.norm(positions[:num_moving_vehicles, cur] - positions[focal, cur], axis=1)
@@ -240,7 +240,7 @@ def generate_scene(
             valid=valid[keep],
             agent_type=kinds_arr[keep],
             focal=int(np.searchsorted(keep, focal)),
-            num_obs=cfg.num_obs,
+            historical_steps=cfg.historical_steps,
             av=int(np.searchsorted(keep, av)),
             dt=dt,
             city=scene_id.split("-")[0],
@@ -262,11 +262,13 @@ def _choose_focal(
     (index 0) whose (noise-free) future turns, else the planned one."""
     if rng.random() >= cfg.turn_bias:
         return 0
-    cur = cfg.num_obs - 1
+    cur = cfg.historical_steps - 1
     near = np.linalg.norm(positions[:num_vehicles, cur] - positions[0, cur], axis=1) < 40.0
     near &= kinds[:num_vehicles] == AgentType.VEHICLE
     steps = positions.shape[1]
-    mask = turning_mask(positions[:num_vehicles], np.ones((num_vehicles, steps), bool), cfg.num_obs)
+    mask = turning_mask(
+        positions[:num_vehicles], np.ones((num_vehicles, steps), bool), cfg.historical_steps
+    )
     turning = np.flatnonzero(near & mask)
     return int(turning[int(rng.integers(turning.size))]) if turning.size else 0
 

@@ -86,10 +86,10 @@ class SyntheticTown:
         )
         self.warmup, self.junction_share = int(warmup), float(junction_share)
         self.turn_bias = float(turn_bias)
-        self.num_obs, self.num_future = TIMINGS[timing]
+        self.historical_steps, self.future_steps = TIMINGS[timing]
         self.config = ScenarioConfig(
-            num_obs=self.num_obs,
-            num_future=self.num_future,
+            historical_steps=self.historical_steps,
+            future_steps=self.future_steps,
             warmup=self.warmup,
             junction_share=self.junction_share,
             turn_bias=self.turn_bias,

@@ -50,7 +50,7 @@ def test_proxies_cover_focal_futures(scenes: list[Scene]) -> None:
 def _history_turns(scene) -> bool:
     """Whether the focal agent's observed track already turns (> 20 degrees between its
     first and last 0.5 s chords, both at least 1 m long)."""
-    p = scene.positions[scene.focal, : scene.num_obs].astype(np.float64)
+    p = scene.positions[scene.focal, : scene.historical_steps].astype(np.float64)
     first, last = p[5] - p[0], p[-1] - p[-6]
     if min(np.linalg.norm(first), np.linalg.norm(last)) < 1.0:
         return False

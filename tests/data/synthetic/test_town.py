@@ -48,7 +48,7 @@ def test_scene_ids_and_indexing(town: SyntheticTown) -> None:
 @pytest.mark.parametrize(("timing", "obs", "fut"), [("av1", 20, 30), ("av2", 50, 60)])
 def test_timings(timing: str, obs: int, fut: int) -> None:
     scene = SyntheticTown(scenes=3, seed=1, timing=timing)[2]
-    assert (scene.num_obs, scene.num_future, scene.num_steps) == (obs, fut, obs + fut)
+    assert (scene.historical_steps, scene.future_steps, scene.num_steps) == (obs, fut, obs + fut)
     assert scene.dt == pytest.approx(0.1)
 
 

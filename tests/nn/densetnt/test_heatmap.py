@@ -36,7 +36,7 @@ def test_the_goals_lie_on_the_lanes_in_the_world_frame(index: int) -> None:
     )
     assert dist.max() < 3.54 and np.median(dist) < 1.5
     # and around the focal agent (within the 50 m lane box of its focal frame)
-    focal = scene.positions[scene.focal, scene.num_obs - 1]
+    focal = scene.positions[scene.focal, scene.historical_steps - 1]
     assert np.abs(goals - focal).max() < 50.0 * np.sqrt(2) + 3.0
 
 

@@ -53,7 +53,7 @@ def _hand_graph() -> SceneGraph:
         valid=np.ones((2, 9), bool),
         agent_type=np.array([0, 1]),
         focal=0,
-        num_obs=6,
+        historical_steps=6,
         av=1,
         lane_start=np.array([[18, 5], [20, 5], [15, 8]], np.float32),
         lane_vector=np.array([[2, 0], [2, 0], [0, 2]], np.float32),

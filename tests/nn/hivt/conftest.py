@@ -43,7 +43,7 @@ def random_scene(seed: int, n: int = 6, lanes: int = 40, sid: str | None = None)
         valid=valid,
         agent_type=rng.integers(0, 6, n).astype(np.int64),
         focal=0,
-        num_obs=T_OBS,
+        historical_steps=T_OBS,
         av=1 if n > 1 else None,
         lane_start=rng.uniform(-40, 40, (lanes, 2)),
         lane_vector=np.stack([np.cos(ang), np.sin(ang)], -1) * rng.uniform(0.5, 2.0, (lanes, 1)),

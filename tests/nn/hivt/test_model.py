@@ -169,7 +169,7 @@ def _permute_agents(scene: Scene, perm: np.ndarray) -> Scene:
         valid=scene.valid[perm],
         agent_type=scene.agent_type[perm],
         focal=int(inv[scene.focal]),
-        num_obs=scene.num_obs,
+        historical_steps=scene.historical_steps,
         av=int(inv[scene.av]) if scene.av is not None else None,
         lane_start=scene.lane_start,
         lane_vector=scene.lane_vector,

@@ -116,7 +116,7 @@ def lane_scene(
         valid=valid,
         agent_type=np.zeros(num_agents, np.int64),
         focal=0,
-        num_obs=T_OBS,
+        historical_steps=T_OBS,
         av=1 if num_agents > 1 else None,
         lane_start=np.array(starts, np.float32),
         lane_vector=np.array(vectors, np.float32),

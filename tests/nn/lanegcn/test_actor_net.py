@@ -25,7 +25,7 @@ def test_actor_inputs_keep_the_tail_that_ends_now() -> None:
         valid=valid,
         agent_type=np.zeros(3, np.int64),
         focal=0,
-        num_obs=t_obs,
+        historical_steps=t_obs,
     )
     graph = build_graph(scene, with_lanes=False, with_proxies=False)
     inputs = actor_inputs(graph)

@@ -140,7 +140,7 @@ def test_lane_nodes_are_segment_midpoints() -> None:
         valid=np.ones((1, 3), bool),
         agent_type=np.zeros(1, np.int64),
         focal=0,
-        num_obs=2,
+        historical_steps=2,
         lane_start=np.array([[1.0, 2.0], [3.0, 2.0]], np.float32),
         lane_vector=np.array([[2.0, 0.0], [0.0, -1.0]], np.float32),
         lane_id=np.array([7, 8]),

@@ -51,7 +51,7 @@ def _random_scene(
         valid=valid,
         agent_type=agent_type,
         focal=0,
-        num_obs=T_OBS,
+        historical_steps=T_OBS,
         lane_start=np.array(starts, np.float32).reshape(num, 2),
         lane_vector=np.array(vectors, np.float32).reshape(num, 2),
         lane_id=np.array(ids, np.int64),
