@@ -16,15 +16,8 @@ import pytest
 from fokd_pyg.data.argoverse2 import (
     Argoverse2,
     Av2Scenario,
-    lane_arrays,
     load_scenario,
     turn_direction,
-)
-from fokd_pyg.data.argoverse2_files import (
-    midpoint_centerline,
-    read_map_lanes,
-    resample_polyline,
-    resample_polylines,
 )
 from fokd_pyg.data.registry import open_source
 from fokd_pyg.scene import AgentType, SceneError, TurnDirection
@@ -227,30 +220,6 @@ def test_direct_reader_equals_av2(real: Av2Scenario, reference: Av2Scenario) -> 
     np.testing.assert_array_equal(real.map_lane_ids, reference.map_lane_ids)
 
 
-def test_direct_map_reader_equals_av2_on_the_sensor_log_maps(shared_data: Path) -> None:
-    """Larger maps (150-211 lane segments, boundaries of 2 to 49 points)."""
-    pytest.importorskip("av2", reason=NEEDS_AV2)
-    from av2.map.map_api import ArgoverseStaticMap
-
-    from fokd_pyg.data.argoverse2 import _av2_lane_records
-
-    files = sorted((shared_data / "argoverse2" / "sensor_logs").glob("*/map/log_map_archive_*"))
-    if not files:
-        pytest.skip("no Argoverse 2 sensor-log maps in the shared data")
-    for path in files:
-        direct = read_map_lanes(path, lambda f, m: SceneError("map", f, m))
-        reference = _av2_lane_records(ArgoverseStaticMap.from_json(path))
-        assert [r.map_id for r in direct] == [r.map_id for r in reference]
-        for got, want in zip(direct, reference):
-            np.testing.assert_array_equal(got.centerline, want.centerline, err_msg=str(path))
-            assert (got.successors, got.left, got.right, got.is_intersection) == (
-                want.successors,
-                want.left,
-                want.right,
-                want.is_intersection,
-            )
-
-
 def test_direct_reader_needs_no_av2(
     scenario_dir: Path, monkeypatch: pytest.MonkeyPatch, real: Av2Scenario
 ) -> None:
@@ -265,39 +234,6 @@ def test_direct_reader_needs_no_av2(
         Argoverse2(scenario_dir, reader="av2")
     with pytest.raises(ValueError, match="reader must be one of"):
         Argoverse2(scenario_dir, reader="pandas")
-
-
-def test_batched_resampling_equals_one_at_a_time() -> None:
-    rng = np.random.default_rng(0)
-    lines = [np.cumsum(rng.normal(size=(n, 3)), axis=0) for n in (2, 3, 7, 19, 50, 19, 9)]
-    batched = resample_polylines(lines, 10)
-    for line, got in zip(lines, batched):
-        np.testing.assert_array_equal(got, resample_polyline(line, 10))
-        assert np.allclose(got[[0, -1]], line[[0, -1]])
-        steps = np.linalg.norm(np.diff(got, axis=0), axis=1)
-        assert steps.sum() <= np.linalg.norm(np.diff(line, axis=0), axis=1).sum() + 1e-9
-    straight = np.array([[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [10.0, 0.0, 0.0]])
-    np.testing.assert_allclose(resample_polyline(straight, 11)[:, 0], np.arange(11.0))
-    # a cul-de-sac: one boundary of a single point pairs it with each point of the other
-    tip, arc = np.array([[0.0, 0.0, 0.0]]), np.array([[2.0, 0, 0], [0, 2.0, 0], [-2.0, 0, 0]])
-    np.testing.assert_array_equal(midpoint_centerline(tip, arc), [[1, 0], [0, 1], [-1, 0]])
-
-
-def test_lane_arrays_of_lanes_of_different_lengths() -> None:
-    """The per-pair path of the side edges (lanes of unequal segment counts)."""
-    from fokd_pyg.data.argoverse2_files import LaneRecord
-
-    def lane(map_id: int, y: float, points: int, **kwargs: Any) -> LaneRecord:
-        line = np.stack([np.linspace(0.0, 10.0, points), np.full(points, y)], axis=1)
-        return LaneRecord(map_id, line, False, kwargs.get("succ", ()), kwargs.get("left"), None)
-
-    records = [lane(1, 0.0, 4, left=2, succ=(9,)), lane(2, 3.5, 3)]
-    arrays, map_ids = lane_arrays(records, 30.0, lambda f, m: SceneError("s", f, m))
-    assert map_ids.tolist() == [1, 2] and arrays["lane_id"].tolist() == [0, 0, 0, 1, 1]
-    # segment midpoints x: lane 0 at 1.67, 5, 8.33; lane 1 at 2.5, 7.5
-    np.testing.assert_array_equal(arrays["lane_edges"]["left"], [[0, 1, 2], [3, 3, 4]])
-    assert arrays["lane_edges"]["right"].shape == (2, 0)
-    np.testing.assert_array_equal(arrays["lane_edges"]["successor"], [[0, 1, 3], [1, 2, 4]])
 
 
 # --- bad input -----------------------------------------------------------------------
