@@ -35,32 +35,32 @@ the finiteness check read the tensors in chunks of 16 MiB, in both modes, so tha
 validation never holds a second copy of a field. Building still gathers the whole cache
 in memory before writing it (then re-opens it mapped).
 
-:class:`TeacherAnnotated` wraps the dataset and attaches the cached rows to each
-graph's ``agent`` store (``teacher_<name>``) and its goals to a ``teacher_goal`` node
-store; PyG's collation then concatenates them in the batch's order, and
-:func:`teacher_outputs_from_batch` turns a batch back into the ``{"taps": ..., "out":
-...}`` the :class:`~fokd_pyg.distill.Distiller` accepts.
+Reading the cache back into batches: :mod:`fokd_pyg.distill.teacher_annotated`.
 """
 
 from __future__ import annotations
 
-import hashlib
 import json
 import os
 import warnings
-from collections.abc import Iterator, Sequence
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
 import torch
 from torch import Tensor, nn
-from torch_geometric.data import HeteroData
 from torch_geometric.loader import DataLoader
 from tqdm.auto import tqdm
 
 from fokd_pyg.data.dataset import mmap_threshold
-from fokd_pyg.distill.distiller import TeacherOutputs
+from fokd_pyg.distill.cache_integrity import CHUNK, flat_chunks, non_finite_field, tensors_digest
 from fokd_pyg.distill.goal_heatmap import GOAL_HEATMAP, PAPER_TOP_N, top_goals
+from fokd_pyg.distill.teacher_annotated import (
+    GOAL_STORE,
+    OUTPUTS,
+    TeacherAnnotated,
+    teacher_outputs_from_batch,
+)
 from fokd_pyg.files import atomic_write
 from fokd_pyg.nn.taps import TapRecord, TapRecorder
 
@@ -76,44 +76,10 @@ __all__ = [
 
 #: Format of the cache file (part of the key ``fokd distill`` gives it).
 CACHE_VERSION = 3
-_OUTPUTS = ("loc", "scale", "pi")
 #: Per-agent outputs a goal-based teacher adds (stored in float32 / bool).
 _GOAL_OUTPUTS = ("goal_frame", "target_mask")
 #: Cached goal field -> the teacher output it holds (per goal).
 _GOAL_FIELDS = {"pos": "goal", "log_prob": "goal_log_prob"}
-_PREFIX = "teacher_"
-#: Node store of the annotated graph that holds its cached goals.
-GOAL_STORE = "teacher_goal"
-#: Elements checked or hashed at a time (bounded memory on a memory-mapped cache).
-_CHUNK = 1 << 24
-
-
-def _flat_chunks(value: Tensor, size: int = _CHUNK) -> Iterator[Tensor]:
-    """``value`` flattened, in consecutive pieces of at most ``size`` elements."""
-    flat = value.detach().cpu().contiguous().reshape(-1)
-    for start in range(0, flat.numel(), size):
-        yield flat[start : start + size]
-
-
-def tensors_digest(fields: dict[str, Tensor], ptr: Tensor) -> str:
-    """SHA-256 over the names, dtypes, shapes and bytes of ``fields`` (sorted) and ``ptr``
-    (read in chunks: a memory-mapped field is never copied whole)."""
-    digest = hashlib.sha256()
-    for name, value in [*sorted(fields.items()), ("ptr", ptr)]:
-        digest.update(f"{name}\0{value.dtype}\0{list(value.shape)}\0".encode())
-        for chunk in _flat_chunks(value):
-            digest.update(chunk.view(torch.uint8).numpy().data)
-    return digest.hexdigest()
-
-
-def _non_finite(fields: dict[str, Tensor]) -> str | None:
-    """The first float field holding a NaN or an infinity, else None."""
-    for name, value in sorted(fields.items()):
-        if value.is_floating_point() and not all(
-            bool(torch.isfinite(c).all()) for c in _flat_chunks(value)
-        ):
-            return name
-    return None
 
 
 def _goal_problem(goals: dict[str, Tensor], num_graphs: int) -> str | None:
@@ -124,12 +90,12 @@ def _goal_problem(goals: dict[str, Tensor], num_graphs: int) -> str | None:
     count = goals["scene"].shape[0]
     if any(v.shape[0] != count for v in goals.values()) or goals["pos"].shape[1:] != (2,):
         return "goal fields of different lengths"
-    for chunk in _flat_chunks(goals["scene"]):
+    for chunk in flat_chunks(goals["scene"]):
         if chunk.numel() and (int(chunk.min()) < 0 or int(chunk.max()) >= num_graphs):
             return f"goal scene index outside 0..{num_graphs - 1}"
     scene = goals["scene"]
-    for start in range(0, count, _CHUNK):
-        piece = scene[max(start - 1, 0) : start + _CHUNK]
+    for start in range(0, count, CHUNK):
+        piece = scene[max(start - 1, 0) : start + CHUNK]
         if piece.numel() > 1 and bool((piece[1:] < piece[:-1]).any()):
             return "goals not sorted by scene"
     return None
@@ -232,7 +198,7 @@ class TeacherCache:
                 stacklevel=2,
             )
             return None
-        bad = _non_finite(_with_goals(fields, goals))
+        bad = non_finite_field(_with_goals(fields, goals))
         if bad is not None:
             warnings.warn(
                 f"teacher cache {path}: field {bad!r} holds NaN or infinite values; rebuilding",
@@ -396,7 +362,7 @@ def _build(
             mask = rec.mask if rec.mask is not None else torch.ones(n, dtype=torch.bool)
             chunks.setdefault(f"tap/{name}", []).append(rec.value.to("cpu", dtype))
             chunks.setdefault(f"mask/{name}", []).append(mask.to("cpu"))
-        for name in _OUTPUTS:
+        for name in OUTPUTS:
             chunks.setdefault(f"out/{name}", []).append(out[name].detach().to("cpu", dtype))
         if goal_top_n is not None:
             for name, value in _goal_chunk(out, batch, first, goal_top_n).items():
@@ -429,76 +395,10 @@ def _build(
 
 def _check_finite(chunks: dict[str, list[Tensor]], batch: Any, path: Path) -> None:
     """Refuse a teacher whose latest batch of taps or outputs is not finite."""
-    bad = _non_finite({name: parts[-1] for name, parts in chunks.items()})
+    bad = non_finite_field({name: parts[-1] for name, parts in chunks.items()})
     if bad is not None:
         ids = ", ".join(map(str, getattr(batch, "scene_id", None) or []))
         raise ValueError(
             f"teacher cache {path}: the teacher's {bad!r} is NaN or infinite on scenes {ids} "
             "(in the cache's dtype); check the teacher checkpoint"
         )
-
-
-class TeacherAnnotated(torch.utils.data.Dataset):
-    """``dataset[i]`` with the cached teacher rows attached as ``agent['teacher_<field>']``
-    (fresh tensors) and, for a goal-based teacher, its goals as the node store
-    ``teacher_goal`` (``pos [G_i, 2]``, ``log_prob [G_i]``, ``agent_row [G_i]``: the
-    agent's row within the graph)."""
-
-    def __init__(self, dataset: Any, cache: TeacherCache) -> None:
-        if len(cache) != len(dataset):
-            raise ValueError(f"teacher cache has {len(cache)} graphs, dataset {len(dataset)}")
-        self.dataset, self.cache = dataset, cache
-
-    def __len__(self) -> int:
-        return len(self.dataset)
-
-    def __getitem__(self, index: int) -> Any:
-        graph = self.dataset[index]
-        agent = graph["agent"]
-        rows = self.cache.rows(index)
-        if next(iter(rows.values())).shape[0] != agent.num_nodes:
-            raise ValueError(
-                f"teacher cache rows of graph {index} ({graph.scene_id}) do not match its agents"
-            )
-        for name, value in rows.items():
-            agent[_PREFIX + name.replace("/", "_")] = value.clone()
-        goals = self.cache.goal_rows(index)
-        if goals is not None:
-            row = goals["agent"].long()
-            if row.numel() and int(row.max()) >= agent.num_nodes:
-                raise ValueError(
-                    f"teacher cache goals of graph {index} ({graph.scene_id}) name agent "
-                    f"{int(row.max())} of {agent.num_nodes}"
-                )
-            store = graph[GOAL_STORE]
-            store.num_nodes = int(row.numel())
-            store.pos, store.log_prob = goals["pos"].clone(), goals["log_prob"].clone()
-            store.agent_row = row
-        return graph
-
-
-def teacher_outputs_from_batch(batch: HeteroData, taps: Sequence[str]) -> TeacherOutputs:
-    """The Distiller's ``teacher_outputs`` from a batch of :class:`TeacherAnnotated` graphs
-    (float32 again). A batch with cached goals adds the goal-heat-map outputs: ``goal [G,
-    2]``, ``goal_log_prob [G]``, ``goal_agent [G]`` (row in the batch), ``goal_batch
-    [G]``, ``goal_frame [N, 3]`` and ``target_mask [N]``."""
-    agent = batch["agent"]
-    records = {
-        name: TapRecord(agent[f"{_PREFIX}tap_{name}"].float(), agent[f"{_PREFIX}mask_{name}"])
-        for name in taps
-    }
-    out = {name: agent[f"{_PREFIX}out_{name}"].float() for name in _OUTPUTS}
-    if GOAL_STORE in batch.node_types:
-        goals = batch[GOAL_STORE]
-        count = goals.pos.shape[0]
-        scene = goals.batch if "batch" in goals else goals.agent_row.new_zeros(count)
-        offset = agent.ptr[scene] if "ptr" in agent else torch.zeros_like(scene)
-        out.update(
-            goal=goals.pos.float(),
-            goal_log_prob=goals.log_prob.float(),
-            goal_agent=goals.agent_row + offset,
-            goal_batch=scene,
-            goal_frame=agent[f"{_PREFIX}out_goal_frame"].float(),
-            target_mask=agent[f"{_PREFIX}out_target_mask"].bool(),
-        )
-    return {"taps": records, "out": out}
