@@ -10,7 +10,8 @@ from pathlib import Path
 import pytest
 import torch
 
-from fokd_pyg.cli import _train_config, build_parser
+from fokd_pyg.cli import build_parser
+from fokd_pyg.cli.commands import train_config as _train_config
 from fokd_pyg.distill.output import MODE_MATCHINGS
 from fokd_pyg.distill.run import DistillOptions
 from fokd_pyg.nn.registry import backbone_class

@@ -1,4 +1,4 @@
-"""Tests for fokd_pyg/cli.py: every command on small data, end to end."""
+"""Tests for fokd_pyg/cli/commands.py: every command on small data, end to end."""
 
 from __future__ import annotations
 
@@ -119,19 +119,6 @@ def test_teacher_refuses_a_mapless_batch() -> None:
     model = build_backbone("track-mlp", "map")
     with pytest.raises(ValueError, match="'lane'"), torch.no_grad():
         model(next(iter(DataLoader([graph], batch_size=1))))
-
-
-def test_mode_matching_choices_are_the_library_ones() -> None:
-    from fokd_pyg.cli import build_parser
-    from fokd_pyg.distill.output import MODE_MATCHINGS
-
-    parser = build_parser()
-    distill = next(
-        a
-        for a in parser._subparsers._group_actions[0].choices["distill"]._actions  # type: ignore[union-attr]
-        if a.dest == "mode_matching"
-    )
-    assert tuple(distill.choices) == MODE_MATCHINGS
 
 
 def test_densetnt_distils_from_the_cache_evaluates_both_objectives_and_plots_its_heat_map(

@@ -1,0 +1,7 @@
+"""``python -m fokd_pyg.cli``: the ``fokd`` command."""
+
+import sys
+
+from fokd_pyg.cli import main
+
+sys.exit(main())
