@@ -75,9 +75,7 @@ import os
 import pickle
 import re
 import sys
-import threading
 import time
-import types
 import warnings
 from collections.abc import Callable, Iterator
 from concurrent.futures import ProcessPoolExecutor, as_completed
@@ -90,18 +88,25 @@ import torch
 from torch_geometric.data import Dataset
 from tqdm import tqdm
 
+from fokd_pyg.data.build_workers import (
+    build_shard,
+    preload_modules,
+    reimported_main_script,
+    scene_error,
+    usable_cpus,
+    worker_build,
+    worker_init,
+)
 from fokd_pyg.data.shard_codec import (
     SCHEMA_VERSION,
     SHARD_FORMAT,
     DecodedShard,
     decode_shard,
-    encode_shard,
 )
 from fokd_pyg.data.shard_file import file_backed
 from fokd_pyg.data.source import SceneSource
 from fokd_pyg.files import LockHeld, OutputError, atomic_write, exclusive_lock
 from fokd_pyg.graph import SceneGraph, build_graph
-from fokd_pyg.scene import SceneError
 
 __all__ = ["SCHEMA_VERSION", "SceneGraphDataset", "cache_folder_name", "mmap_threshold"]
 
@@ -155,134 +160,6 @@ def _cache_lock(cache_dir: Path, wait: bool = True) -> Iterator[None]:
                     exc.errno, f"cannot lock the graph cache {cache_dir}: {exc.strerror or exc}"
                 ) from exc
         yield
-
-
-def _exit_with_parent(pid: int, interval: float = 1.0) -> None:
-    """End this (worker) process soon after process ``pid`` is gone: a watcher thread."""
-
-    def watch() -> None:
-        while True:
-            time.sleep(interval)
-            try:
-                os.kill(pid, 0)
-            except ProcessLookupError:
-                os._exit(3)
-            except PermissionError:  # alive, another user's
-                pass
-
-    threading.Thread(target=watch, name="fokd-parent-watch", daemon=True).start()
-
-
-def _reimported_main_script() -> str | None:
-    """The main script's path when this call runs inside multiprocessing's re-import of it,
-    else None.
-
-    A ``forkserver`` or ``spawn`` child (the forkserver preloading ``__main__``, or a
-    worker preparing itself) re-runs the parent's main script as module ``__mp_main__``
-    before it serves anything. A dataset built by that script's top-level code would then
-    wait for the cache lock that the parent holds while the parent waits for this child.
-    """
-    frame = sys._getframe(1)
-    while frame is not None:
-        if frame.f_code.co_name == "<module>" and frame.f_globals.get("__name__") == "__mp_main__":
-            return str(frame.f_globals.get("__file__") or frame.f_code.co_filename)
-        frame = frame.f_back  # type: ignore[assignment]
-    return None
-
-
-def _preload_modules(source: Any) -> list[str]:
-    """Modules for the forkserver to import once, so that each worker need not: this one
-    (torch, PyG), the source's and those of the sources it wraps (``source.source``),
-    and the modules the main script imported names from.
-
-    Not ``"__main__"`` itself: Python before 3.14 ignores it, and where it works the
-    server would run the main script, an unguarded one included. Each worker still
-    re-runs the script, but its imports are then already done.
-    """
-    names = [__name__]
-    for _ in range(4):
-        names.append(type(source).__module__)
-        source = getattr(source, "source", None)
-        if source is None:
-            break
-    main = sys.modules.get("__main__")
-    for value in list(vars(main).values()) if main is not None else []:
-        name = value.__name__ if isinstance(value, types.ModuleType) else None
-        name = name or getattr(value, "__module__", None)
-        if isinstance(name, str) and name in sys.modules:
-            names.append(name)
-    return [n for n in dict.fromkeys(names) if n not in ("__main__", "__mp_main__", "builtins")]
-
-
-_WORKER: dict[str, Any] = {}
-
-
-def _usable_cpus() -> int:
-    """CPUs this process may run on (its affinity mask where the OS has one)."""
-    try:
-        return len(os.sched_getaffinity(0))
-    except AttributeError:  # pragma: no cover - not Linux
-        return os.cpu_count() or 1
-
-
-def _worker_init(sys_path: list[str], payload: bytes, parent: int, threads: int) -> None:
-    # The parent's sys.path first (a forkserver on Python 3.11 does not pass it on), then
-    # the source, whose class may live in a module only that path can import. A worker's
-    # OS parent is the forkserver, which outlives a killed run: watch the run itself.
-    # Each worker gets its share of the CPUs as torch threads: with torch's default (all
-    # of them) k workers run k * CPUs threads, which oversubscribes the machine.
-    sys.path[:0] = [p for p in sys_path if p not in sys.path]
-    torch.set_num_threads(threads)
-    _WORKER.update(pickle.loads(payload))
-    _exit_with_parent(parent)
-
-
-def _build_shard(
-    source: SceneSource,
-    graph_kwargs: dict[str, Any],
-    folder: Path,
-    tag: str,
-    shard: dict[str, Any],
-    on_scene: Callable[[], None] | None = None,
-) -> dict[str, Any]:
-    """Build graphs ``shard['start']:+count``, write the shard file, return its manifest entry."""
-    graphs = []
-    for index in range(shard["start"], shard["start"] + shard["count"]):
-        scene = None
-        try:
-            scene = source[index]
-            graphs.append(build_graph(scene, **graph_kwargs))
-        except SceneError:
-            raise
-        except Exception as exc:
-            what = "reading" if scene is None else f"scene {scene.scene_id!r} (file {scene.source})"
-            raise RuntimeError(
-                f"{source.name}: scene index {index}: {what}: {type(exc).__name__}: {exc}"
-            ) from exc
-        if on_scene is not None:
-            on_scene()
-    buffer = io.BytesIO()
-    torch.save(encode_shard(graphs), buffer)
-    payload = buffer.getvalue()
-    _atomic_write(folder / shard["file"], payload)
-    return {**shard, "bytes": len(payload), "sha1": hashlib.sha1(payload).hexdigest()}
-
-
-def _worker_build(shard: dict[str, Any]) -> tuple[str, Any]:
-    """``("ok", (manifest entry, CPU seconds of this process building it))`` or the parts
-    of a :class:`SceneError`."""
-    start = time.process_time()
-    try:
-        return "ok", (_build_shard(shard=shard, **_WORKER), time.process_time() - start)
-    except SceneError as exc:  # its constructor does not survive pickling: send the parts
-        return "scene_error", (exc.scene_id, exc.field, str(exc), exc.source)
-
-
-def _scene_error(scene_id: str, field: str, text: str, source: str | None) -> SceneError:
-    exc = SceneError.__new__(SceneError)
-    Exception.__init__(exc, text)
-    exc.scene_id, exc.field, exc.source = scene_id, field, source
-    return exc
 
 
 class SceneGraphDataset(Dataset):
@@ -351,7 +228,7 @@ class SceneGraphDataset(Dataset):
         self._where: list[tuple[int, int]] = []  # graph -> (shard, index in shard)
         # In a worker's re-run of an unguarded main script the cache may be locked by the
         # run that started the worker, which waits for it: refuse instead of waiting.
-        script, locked = _reimported_main_script(), False
+        script, locked = reimported_main_script(), False
         try:
             with _cache_lock(self.cache_dir, wait=script is None):
                 locked = True
@@ -506,7 +383,7 @@ class SceneGraphDataset(Dataset):
                 for shard in shards:
                     args = (self.source, self.graph_kwargs, self.cache_dir, tag, shard)
                     start = time.process_time()
-                    entry = _build_shard(*args, on_scene=lambda: bar.update(1))
+                    entry = build_shard(*args, on_scene=lambda: bar.update(1))
                     self._builder_cpu_s += time.process_time() - start
                     on_built(entry)
             else:
@@ -532,7 +409,7 @@ class SceneGraphDataset(Dataset):
     ) -> None:
         ctx = mp.get_context(self.start_method)
         if self.start_method == "forkserver":
-            ctx.set_forkserver_preload(_preload_modules(self.source))
+            ctx.set_forkserver_preload(preload_modules(self.source))
         state = {"source": self.source, "graph_kwargs": self.graph_kwargs}
         try:
             payload = pickle.dumps({**state, "folder": self.cache_dir, "tag": tag})
@@ -541,13 +418,13 @@ class SceneGraphDataset(Dataset):
                 f"workers > 0 needs a picklable source; {self.source.name}: {exc}"
             ) from exc
         count = min(workers, len(shards))
-        init = (list(sys.path), payload, os.getpid(), max(1, _usable_cpus() // count))
-        with ProcessPoolExecutor(count, ctx, _worker_init, init) as pool:
+        init = (list(sys.path), payload, os.getpid(), max(1, usable_cpus() // count))
+        with ProcessPoolExecutor(count, ctx, worker_init, init) as pool:
             try:
-                for future in as_completed([pool.submit(_worker_build, s) for s in shards]):
+                for future in as_completed([pool.submit(worker_build, s) for s in shards]):
                     status, result = future.result()
                     if status == "scene_error":
-                        raise _scene_error(*result)
+                        raise scene_error(*result)
                     entry, cpu_s = result
                     self._builder_cpu_s += cpu_s
                     bar.update(entry["count"])

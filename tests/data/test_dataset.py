@@ -416,23 +416,6 @@ def test_a_complete_cache_reads_on_a_read_only_file_system(
         open_ds(random_source(7), tmp_path / "other", shard_size=4)  # would need building
 
 
-def test_a_build_worker_ends_when_its_run_is_gone(tmp_path: Path) -> None:
-    import subprocess
-    import sys
-
-    gone = subprocess.run([sys.executable, "-c", "import os; print(os.getpid())"],
-                          capture_output=True, text=True, check=True)  # fmt: skip
-    script = (
-        "import time\n"
-        "from fokd_pyg.data.dataset import _exit_with_parent\n"
-        f"_exit_with_parent({int(gone.stdout)}, interval=0.05)\n"
-        "time.sleep(30)\n"
-    )
-    start = time.perf_counter()
-    result = subprocess.run([sys.executable, "-c", script], timeout=60)
-    assert result.returncode == 3 and time.perf_counter() - start < 25
-
-
 _SCRIPT = """\
 import sys
 from fokd_pyg.data.dataset import SceneGraphDataset
