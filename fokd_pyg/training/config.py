@@ -9,12 +9,12 @@ loop runs it before it opens any data.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import MISSING, dataclass, fields
 from typing import Any
 
 from fokd_pyg.training.options import FROM_RECIPE, check_fields, option
 
-__all__ = ["INPUTS", "RUN_DEFINING_FIELDS", "TrainConfig", "check_config"]
+__all__ = ["INPUTS", "RUN_DEFINING_FIELDS", "TrainConfig", "check_config", "with_defaults"]
 
 #: ``TrainConfig.input`` values (as :data:`fokd_pyg.nn.registry.INPUTS`).
 INPUTS = ("map", "mapless")
@@ -104,3 +104,10 @@ def check_config(config: TrainConfig) -> TrainConfig:
     if config.val_data is not None:
         check_source(config.val_data, needs_lanes=config.input == "map", label="val_data")
     return config
+
+
+def with_defaults(saved: dict[str, Any]) -> dict[str, Any]:
+    """A saved config dict with the fields it lacks at their defaults: a checkpoint written
+    before a field existed ran with its default (e.g. ``warmup_epochs`` 0)."""
+    defaults = {f.name: f.default for f in fields(TrainConfig) if f.default is not MISSING}
+    return {**defaults, **saved}

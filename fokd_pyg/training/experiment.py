@@ -18,7 +18,7 @@ from torch_geometric.loader import DataLoader
 from fokd_pyg.distill.run import DistillOptions, distill, distilled_run_config
 from fokd_pyg.evaluate import evaluate
 from fokd_pyg.training.checkpoint import load_checkpoint, load_trained
-from fokd_pyg.training.config import RUN_DEFINING_FIELDS, TrainConfig
+from fokd_pyg.training.config import RUN_DEFINING_FIELDS, TrainConfig, with_defaults
 from fokd_pyg.training.loop import train
 from fokd_pyg.training.setup import load_dataset, with_data_timing
 
@@ -121,7 +121,7 @@ def reusable_run(out: Path, config: TrainConfig) -> str | None:
     if not path.exists():
         return None
     ckpt = load_checkpoint(path)
-    saved = dict(ckpt.get("config", {}))
+    saved = with_defaults(dict(ckpt.get("config", {})))
     if saved.get("distill"):
         # a run saved before a DistillOptions field existed ran with its default
         saved["distill"] = {**_DISTILL_DEFAULTS, **saved["distill"]}

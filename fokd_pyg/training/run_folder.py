@@ -24,7 +24,7 @@ from typing import Any
 
 from fokd_pyg.files import LockHeld, OutputError, exclusive_lock
 from fokd_pyg.training.checkpoint import load_checkpoint
-from fokd_pyg.training.config import RUN_DEFINING_FIELDS, TrainConfig
+from fokd_pyg.training.config import RUN_DEFINING_FIELDS, TrainConfig, with_defaults
 from fokd_pyg.training.errors import CheckpointError, RunConflict
 
 __all__ = ["RUN_FILES", "claim", "prepare", "run_differences"]
@@ -120,7 +120,7 @@ def prepare(
         ckpt = load_checkpoint(last)
         if not isinstance(ckpt.get("config"), dict) or "epoch" not in ckpt:
             raise CheckpointError(f"checkpoint {last} is not a fokd run checkpoint")
-        differences = run_differences(ckpt["config"], asdict(config))
+        differences = run_differences(with_defaults(ckpt["config"]), asdict(config))
         if differences:
             raise RunConflict(
                 f"--resume: {last} is another run; it differs in " + "; ".join(differences)

@@ -78,3 +78,11 @@ def test_a_map_model_needs_a_source_with_lanes() -> None:
     teacher = {"mapless_teacher": False}
     with pytest.raises(ValueError, match=lanes):
         check_config(TrainConfig(data="av1-csv:/x", input="mapless", distill=teacher))
+
+
+def test_a_saved_config_lacking_a_field_reads_it_at_its_default() -> None:
+    from fokd_pyg.training.config import with_defaults
+
+    filled = with_defaults({"lr": 0.01, "backbone": "track-mlp"})
+    assert filled["lr"] == 0.01 and filled["warmup_epochs"] == 0.0 and filled["epochs"] == 64
+    assert "model_kwargs" not in filled  # a factory default is not invented

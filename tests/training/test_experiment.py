@@ -168,3 +168,15 @@ def test_the_self_distilled_control_distils_from_the_mapless_run(tmp_path: Path)
     assert Path(runs["self-distilled"]["ckpt"]).parent.name == "self-distilled"
     assert runs["self-distilled"]["metrics"] != runs["FOKD"]["metrics"]
     assert set(runs["self-distilled"]["gap_closed"]) == set(runs["FOKD"]["gap_closed"])
+
+
+def test_a_run_saved_before_a_config_field_existed_is_reused(tmp_path: Path) -> None:
+    base = _base(tmp_path)
+    train(teacher_config(base, tmp_path / "runs"))
+    path = tmp_path / "runs" / "teacher" / "last.pt"
+    ckpt = load_checkpoint(path)
+    del ckpt["config"]["warmup_epochs"]  # as written before the warm-up option
+    save_checkpoint(path, ckpt)
+    assert reusable_run(path.parent, teacher_config(base, tmp_path / "runs")) == "finished"
+    warmed = replace(base, warmup_epochs=1.0)
+    assert reusable_run(path.parent, teacher_config(warmed, tmp_path / "runs")) is None
