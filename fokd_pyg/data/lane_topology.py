@@ -18,7 +18,7 @@ Successors (:func:`successor_pairs`)
 Left / right neighbours (:func:`neighbour_pairs`)
     Every segment ``i`` of lane ``a`` (midpoint ``m``, unit direction ``u``, left normal
     ``n``) is compared with the segments ``j`` of the other lanes whose bounding boxes
-    come within reach (a shapely ``STRtree`` finds them). It *sees* lane ``b`` on its
+    come within reach (:func:`box_candidates` finds them). It *sees* lane ``b`` on its
     left (right) when some segment ``j`` of ``b``
 
     * runs parallel: the angle between ``u`` and ``j``'s direction is at most
@@ -59,6 +59,7 @@ import numpy as np
 __all__ = [
     "NeighbourRule",
     "TOPOLOGY_VERSION",
+    "box_candidates",
     "edge_scores",
     "lane_pair_edges",
     "lane_pairs",
@@ -149,6 +150,54 @@ def _segment_frame(
     return start, vec, length, unit
 
 
+def box_candidates(
+    lo: np.ndarray, hi: np.ndarray, centre: np.ndarray, reach: float
+) -> tuple[np.ndarray, np.ndarray]:
+    """Every pair ``(i, j)`` whose closed boxes meet: the square ``centre[i] +- reach`` and
+    the box ``[lo[j], hi[j]]`` (the pairs of an ``STRtree`` box query, in another order).
+
+    A box meeting the square has its ``lo`` in ``[centre - reach - widest, centre +
+    reach]`` on each axis (``widest``: the largest box side on that axis). The boxes are
+    bucketed in columns of a quarter of that window's x width and sorted by (column,
+    ``lo`` y): query ``i`` scans the y window in the five columns its x window overlaps,
+    then tests the x extent and the upper y bound exactly.
+
+    Args:
+        lo, hi: ``[S, 2]`` lower and upper corners of the boxes.
+        centre: ``[Q, 2]`` square centres.
+        reach: half the square's side.
+
+    Returns:
+        ``(i, j)``: ``[P]`` int64 query and box indices.
+    """
+    if lo.shape[0] == 0 or centre.shape[0] == 0:
+        return np.zeros(0, np.int64), np.zeros(0, np.int64)
+    wide = (hi - lo).max(axis=0)
+    columns = 4
+    width = (2 * reach + float(wide[0])) / columns
+    origin = np.minimum(lo.min(axis=0), centre.min(axis=0) - reach - wide)
+    # one sort key: column * span + y, with span above any y window's extent
+    span = float(max(lo[:, 1].max(), centre[:, 1].max()) - origin[1]) + 2 * reach + 1.0
+    key = np.floor((lo[:, 0] - origin[0]) / width) * span + (lo[:, 1] - origin[1])
+    order = np.argsort(key, kind="stable")
+    key = key[order]
+    lo_x, hi_x, hi_y = lo[order, 0], hi[order, 0], hi[order, 1]
+    col = np.floor((centre[:, 0] - reach - float(wide[0]) - origin[0]) / width)
+    y_lo = centre[:, 1] - reach - float(wide[1]) - origin[1]
+    y_hi = centre[:, 1] + reach - origin[1]
+    i_parts, j_parts = [], []
+    for c in range(columns + 1):
+        first = np.searchsorted(key, (col + c) * span + y_lo, side="left")
+        stop = np.searchsorted(key, (col + c) * span + y_hi, side="right")
+        counts = stop - first
+        i_parts.append(np.repeat(np.arange(centre.shape[0], dtype=np.int64), counts))
+        j_parts.append(_ranges(first, counts))
+    i, pos = np.concatenate(i_parts), np.concatenate(j_parts)
+    cx, cy = centre[i, 0], centre[i, 1]
+    meet = (lo_x[pos] <= cx + reach) & (hi_x[pos] >= cx - reach) & (hi_y[pos] >= cy - reach)
+    return i[meet], order[pos[meet]]
+
+
 def neighbour_pairs(
     lane_start: np.ndarray,
     lane_vector: np.ndarray,
@@ -161,8 +210,6 @@ def neighbour_pairs(
         ``{"left": [2, P], "right": [2, Q]}`` int64 pairs ``(a, b)``: lane ``b`` is the
         left (right) neighbour of lane ``a``; lanes numbered by :func:`lane_ranges`.
     """
-    import shapely
-
     rule = rule or NeighbourRule()
     first, stop = lane_ranges(lane_id)
     num_lanes = first.size
@@ -176,18 +223,23 @@ def neighbour_pairs(
     # candidate pairs: segment j's bounding box within reach of segment i's midpoint (the
     # conditions below are then tested exactly), on another lane
     end = start + vec
-    tree = shapely.STRtree(shapely.box(*np.minimum(start, end).T, *np.maximum(start, end).T))
     reach = rule.max_offset + rule.longitudinal_slack
-    i, j = tree.query(shapely.box(*(mid - reach).T, *(mid + reach).T))
-    cos = np.einsum("pd,pd->p", unit[i], unit[j])
+    i, j = box_candidates(np.minimum(start, end), np.maximum(start, end), mid, reach)
+    # the tests on 1-D gathers (x and y apart), cheapest first
+    other = seg_lane[i] != seg_lane[j]
+    i, j = i[other], j[other]
+    ux, uy = unit[:, 0].copy(), unit[:, 1].copy()
+    cos = ux[i] * ux[j] + uy[i] * uy[j]
     cos_tol = float(np.cos(np.radians(rule.heading_tol_deg)))
     aligned = (cos >= cos_tol) | ((cos <= -cos_tol) if rule.opposite else False)
-    keep = aligned & (seg_lane[i] != seg_lane[j])
-    i, j, parallel = i[keep], j[keep], cos[keep] >= cos_tol
-    t = np.einsum("pd,pd->p", mid[i] - start[j], vec[j]) / np.maximum(length[j] ** 2, 1e-24)
-    slack = rule.longitudinal_slack / np.maximum(length[j], 1e-12)
-    off = start[j] + np.clip(t, 0.0, 1.0)[:, None] * vec[j] - mid[i]  # to the foot
-    lateral = unit[i, 0] * off[:, 1] - unit[i, 1] * off[:, 0]  # along the left normal
+    i, j, parallel = i[aligned], j[aligned], cos[aligned] >= cos_tol
+    sx, sy, vx, vy = start[j, 0], start[j, 1], vec[j, 0], vec[j, 1]
+    mx, my, lj = mid[i, 0], mid[i, 1], length[j]
+    t = ((mx - sx) * vx + (my - sy) * vy) / np.maximum(lj**2, 1e-24)
+    slack = rule.longitudinal_slack / np.maximum(lj, 1e-12)
+    foot = np.clip(t, 0.0, 1.0)
+    off_x, off_y = sx + foot * vx - mx, sy + foot * vy - my  # to the foot
+    lateral = ux[i] * off_y - uy[i] * off_x  # along the left normal
     beside = (t >= -slack) & (t <= 1.0 + slack)
     beside &= (np.abs(lateral) >= rule.min_offset) & (np.abs(lateral) <= rule.max_offset)
     left = beside & (lateral > 0)  # parallel, or antiparallel when rule.opposite

@@ -12,6 +12,7 @@ import pytest
 
 from fokd_pyg.data.lane_topology import (
     NeighbourRule,
+    box_candidates,
     edge_scores,
     lane_pair_edges,
     lane_pairs,
@@ -41,6 +42,26 @@ def test_lane_ranges() -> None:
     first, stop = lane_ranges(np.array([4, 4, 2, 7, 7, 7]))
     assert first.tolist() == [0, 2, 3] and stop.tolist() == [2, 3, 6]
     assert lane_ranges(np.zeros(0, np.int64))[0].size == 0
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_box_candidates_are_every_meeting_pair(seed: int) -> None:
+    rng = np.random.default_rng(seed)
+    # integer corners, so that many boxes touch the squares exactly (closed boxes meet)
+    lo = rng.integers(-30, 30, size=(200, 2)).astype(np.float64)
+    hi = lo + rng.integers(0, 6, size=(200, 2))
+    centre = rng.integers(-35, 35, size=(150, 2)).astype(np.float64)
+    reach = 3.0
+    i, j = box_candidates(lo, hi, centre, reach)
+    meets = (
+        (lo[None, :, 0] <= centre[:, None, 0] + reach)
+        & (hi[None, :, 0] >= centre[:, None, 0] - reach)
+        & (lo[None, :, 1] <= centre[:, None, 1] + reach)
+        & (hi[None, :, 1] >= centre[:, None, 1] - reach)
+    )
+    assert np.unique(i * 200 + j).size == i.size  # no pair twice
+    assert sorted(zip(i.tolist(), j.tolist())) == [tuple(p) for p in np.argwhere(meets).tolist()]
+    assert all(x.size == 0 for x in box_candidates(lo[:0], hi[:0], centre, reach))
 
 
 def test_successors_within_one_centimetre() -> None:
