@@ -5,8 +5,10 @@ For each seed it trains a map-based teacher, a mapless baseline and a FOKD stude
 evaluates all three on the validation source (focal agents, K = 6) and reports, per
 metric, ``gap closed = (mapless - FOKD) / (mapless - teacher)`` on the seed means.
 ``--ablations`` adds FOKD variants (feature KD only, output KD only, without variational
-reweighting, without decay); ``--variants "FOKD,no KD"`` picks students by name (``no
-KD``: ``L_pred`` alone, the control of ``--init-from-teacher``). Results:
+reweighting, without decay, and the constant-weight grid lambda_fd in {1, 10} x lambda_od
+in {0.1, 1} less its cell that is "without decay"; results in ``..._ablations.json``);
+``--variants "FOKD,no KD"`` picks students by name (``no KD``: ``L_pred`` alone, the
+control of ``--init-from-teacher``). Results:
 ``benchmarks/results/distill_efficacy_<tag>.json``.
 Run folders are reused: finished runs are not trained again, interrupted ones resume.
 With ``--lambda-fd`` / ``--lambda-od`` (or ``--no-mode-kd``: output KD without the mode
@@ -49,8 +51,8 @@ from fokd_pyg.distill.output import MODE_MATCHINGS
 from fokd_pyg.evaluate import format_metrics
 from fokd_pyg.training import TrainConfig
 from fokd_pyg.training.experiment import (
-    ABLATIONS,
     VARIANTS,
+    ablations_for,
     compare,
     gap_closed,
     teacher_config,
@@ -120,7 +122,7 @@ def main() -> None:
     parser.add_argument("--tag", default=None, help="results file tag")
     parser.add_argument("--quiet", action="store_true")
     args = parser.parse_args()
-    variants = ABLATIONS if args.ablations else None
+    variants = ablations_for(args.backbone) if args.ablations else None
     if args.variants:
         chosen = [v.strip() for v in args.variants.split(",") if v.strip()]
         unknown = [v for v in chosen if v not in VARIANTS]
@@ -226,7 +228,9 @@ def main() -> None:
     # other distillation weights: the same run folder (teacher and mapless reused), its
     # own results file
     suffix = weights_tag(options) + teacher_tag(bases[seeds[0]], args.teacher_epochs)
-    if variants is not None and variants is not ABLATIONS and list(variants) != ["FOKD"]:
+    if args.ablations:
+        suffix += "_ablations"
+    elif variants is not None and list(variants) != ["FOKD"]:
         suffix += "_" + re.sub(r"[^A-Za-z0-9]+", "-", "_".join(variants)).strip("-")
     out = RESULTS / f"distill_efficacy_{tag}{suffix}.json"
     tmp = out.with_suffix(".tmp")

@@ -87,6 +87,7 @@ class Recipe:
     Attributes:
         lr: Peak learning rate (cosine-annealed).
         epochs: Epochs.
+        warmup_epochs: Epochs of linear learning-rate warm-up before the cosine.
         lambda_fd: Feature-KD schedule spec (None: the backbone's ``paper_schedules``).
         lambda_od: Output-KD schedule spec (None: the backbone's ``paper_schedules``).
         distill: Further ``DistillOptions`` fields (e.g. ``{"mode_matching": "winner"}``).
@@ -95,6 +96,7 @@ class Recipe:
 
     lr: float | None = None
     epochs: int | None = None
+    warmup_epochs: float | None = None
     lambda_fd: str | None = None
     lambda_od: str | None = None
     distill: dict[str, Any] = field(default_factory=dict)

@@ -44,7 +44,7 @@ class TrainConfig:
                        shown=FROM_RECIPE)  # fmt: skip
     warmup_epochs: float = option(
         0.0, "linear learning-rate warm-up from 0 over this many epochs (may be fractional)",
-        "nonneg_float",
+        "nonneg_float", shown=FROM_RECIPE,
     )  # fmt: skip
     weight_decay: float = option(1e-4, "AdamW weight decay", "nonneg_float")
     num_modes: int = option(6, "predicted modes K", "positive_int")

@@ -24,8 +24,10 @@ from fokd_pyg.training.setup import load_dataset, with_data_timing
 
 __all__ = [
     "ABLATIONS",
+    "LAMBDA_GRID",
     "VARIANTS",
     "RUN_DEFINING_FIELDS",
+    "ablations_for",
     "compare",
     "gap_closed",
     "reusable_run",
@@ -35,14 +37,41 @@ __all__ = [
     "weights_tag",
 ]
 
-#: FOKD variants: name -> DistillOptions overrides.
+#: The paper's sensitivity grid: constant weights lambda_fd in {1, 10} x lambda_od in
+#: {0.1, 1} for the whole run (no decay), beside ``FOKD``'s decayed schedules.
+LAMBDA_GRID: dict[str, dict[str, Any]] = {
+    f"FOKD fd={fd} od={od}": {"lambda_fd": fd, "lambda_od": od}
+    for fd in ("1", "10")
+    for od in ("0.1", "1")
+}
+
+#: FOKD variants of ``distill_efficacy.py --ablations``: name -> DistillOptions overrides.
 ABLATIONS: dict[str, dict[str, Any]] = {
     "FOKD": {},
     "FOKD feature-only": {"output_kd": False},
     "FOKD output-only": {"feature_kd": False},
     "FOKD no-VR": {"variational": False},
     "FOKD no-decay": {"decay": False},
+    **LAMBDA_GRID,
 }
+
+
+def ablations_for(backbone: str) -> dict[str, dict[str, Any]]:
+    """:data:`ABLATIONS` without the grid cell that repeats ``FOKD no-decay``: the one
+    whose constant weights are the epoch-0 values of ``backbone``'s ``paper_schedules``
+    (HiVT: ``fd=10 od=1``)."""
+    from fokd_pyg.distill.schedule import parse_schedule
+    from fokd_pyg.nn.registry import backbone_class
+
+    fd, od = getattr(backbone_class(backbone), "paper_schedules")  # noqa: B009
+    start = (parse_schedule(fd)(0), parse_schedule(od)(0))
+    return {
+        name: flags
+        for name, flags in ABLATIONS.items()
+        if name not in LAMBDA_GRID
+        or (float(flags["lambda_fd"]), float(flags["lambda_od"])) != start
+    }
+
 
 #: Further student variants for ``distill_efficacy.py --variants``: ``no KD`` trains on
 #: ``L_pred`` alone, the control of ``--init-from-teacher`` (what the teacher's weights
@@ -272,7 +301,7 @@ def compare(
     ckpts = {name: str(Path(cfg.out) / "last.pt") for name, (cfg, _) in pending.items()}
     seconds = _run_all(pending, jobs, base.threads, log)
     runs.update({name: {"seconds": seconds[name], "ckpt": ckpts[name]} for name in pending})
-    val_config = TrainConfig(**{**asdict(base), "limit": None})
+    val_config = replace(base, limit=None)
     val = load_dataset(val_data, val_config, val_limit, progress=base.progress)
     loader = DataLoader(val, batch_size=base.batch_size)
     for entry in runs.values():

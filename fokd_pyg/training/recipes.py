@@ -31,12 +31,16 @@ def recipe_of(backbone: str, name: str) -> Recipe:
     return recipes[name]
 
 
+#: The ``TrainConfig`` fields a recipe may set.
+TRAIN_FIELDS = ("lr", "epochs", "warmup_epochs")
+
+
 def train_values(backbone: str, recipe: str, given: dict[str, Any]) -> dict[str, Any]:
-    """``lr`` and ``epochs`` for a run: ``given`` where present, else the recipe's where
-    it sets them (absent keys keep the ``TrainConfig`` defaults)."""
+    """``lr``, ``epochs`` and ``warmup_epochs`` for a run: ``given`` where present, else
+    the recipe's where it sets them (absent keys keep the ``TrainConfig`` defaults)."""
     chosen = recipe_of(backbone, recipe)
-    values = {k: getattr(chosen, k) for k in ("lr", "epochs") if getattr(chosen, k) is not None}
-    return {**values, **{k: v for k, v in given.items() if k in ("lr", "epochs")}}
+    values = {k: getattr(chosen, k) for k in TRAIN_FIELDS if getattr(chosen, k) is not None}
+    return {**values, **{k: v for k, v in given.items() if k in TRAIN_FIELDS}}
 
 
 def distill_values(backbone: str, recipe: str, given: dict[str, Any]) -> dict[str, Any]:

@@ -80,11 +80,12 @@ def test_the_help_says_where_defaults_come_from() -> None:
 
 
 @pytest.mark.parametrize("recipe", ["default", "paper"])
-def test_lr_and_epochs_come_from_the_recipe_unless_given(recipe: str) -> None:
+def test_lr_epochs_and_warmup_come_from_the_recipe_unless_given(recipe: str) -> None:
     chosen = backbone_class("hivt-64").recipes[recipe]
     args = build_parser().parse_args(["train", "--out", "o", "--recipe", recipe])
     config = _train_config(args)
     assert (config.lr, config.epochs) == (chosen.lr, chosen.epochs)
+    assert config.warmup_epochs == (chosen.warmup_epochs or 0.0)
     assert config.preprocess_workers == 2  # the command line's own default
     given = build_parser().parse_args(["train", "--out", "o", "--recipe", recipe, "--lr", "0.3"])
     assert _train_config(given).lr == 0.3 and _train_config(given).epochs == chosen.epochs

@@ -10,7 +10,10 @@ import pytest
 from fokd_pyg.training import TrainConfig, train
 from fokd_pyg.training.checkpoint import load_checkpoint, save_checkpoint
 from fokd_pyg.training.experiment import (
+    ABLATIONS,
+    LAMBDA_GRID,
     VARIANTS,
+    ablations_for,
     compare,
     gap_closed,
     reusable_run,
@@ -43,6 +46,18 @@ def test_gap_closed_per_metric_and_none_without_gap() -> None:
     assert closed["minFDE_6"] == pytest.approx(0.75)
     assert closed["MR_6"] is None  # no gap
     assert closed["minADE_6"] is None  # the teacher is worse: nothing to close
+
+
+def test_the_ablations_hold_the_lambda_grid_without_its_no_decay_cell() -> None:
+    cells = {(f["lambda_fd"], f["lambda_od"]) for f in LAMBDA_GRID.values()}
+    assert cells == {("1", "0.1"), ("1", "1"), ("10", "0.1"), ("10", "1")}
+    assert set(LAMBDA_GRID) <= set(ABLATIONS) <= set(VARIANTS)
+    # HiVT's schedules start at 10 and 1: that cell is "FOKD no-decay" and is left out
+    hivt = ablations_for("hivt-64")
+    assert "FOKD fd=10 od=1" not in hivt and "FOKD no-decay" in hivt
+    assert len(hivt) == len(ABLATIONS) - 1
+    # VectorNet's start elsewhere (lambda_fd 1, lambda_od 50): all four cells stay
+    assert set(LAMBDA_GRID) <= set(ablations_for("vectornet"))
 
 
 def test_weights_tag_names_only_settings_other_than_the_defaults() -> None:

@@ -20,7 +20,7 @@ class _Stand:
 
     paper_schedules = ("1,0.1@10", "50,0.1@10")
     recipes = {
-        "default": Recipe(lr=1e-3),
+        "default": Recipe(lr=1e-3, warmup_epochs=0.5),
         "paper": Recipe(
             lr=2e-3, epochs=10, lambda_fd="2,0.5@5", distill={"mode_matching": "winner"}
         ),
@@ -45,10 +45,13 @@ def test_recipes_by_name(stand: str) -> None:
 
 
 def test_train_values_take_what_is_given_then_the_recipe(stand: str) -> None:
-    assert train_values(stand, "default", {}) == {"lr": 1e-3}  # no epochs: the config's
+    # no epochs: the config's
+    assert train_values(stand, "default", {}) == {"lr": 1e-3, "warmup_epochs": 0.5}
     assert train_values(stand, "paper", {}) == {"lr": 2e-3, "epochs": 10}
     given = {"epochs": 3, "batch_size": 8}  # not a recipe's business
     assert train_values(stand, "paper", given) == {"lr": 2e-3, "epochs": 3}
+    given = {"warmup_epochs": 0.0}  # an explicit 0 overrides the recipe's warm-up
+    assert train_values(stand, "default", given) == {"lr": 1e-3, "warmup_epochs": 0.0}
 
 
 def test_distill_values_fill_the_schedules_from_the_paper(stand: str) -> None:

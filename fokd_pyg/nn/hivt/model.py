@@ -92,7 +92,9 @@ class HiVT(nn.Module):
         "default": Recipe(
             lr=5e-3,
             epochs=16,
-            source="measured on Argoverse 1 mini: a few thousand steps need a higher lr",
+            warmup_epochs=1,
+            source="chosen on a tuning split of Argoverse 1 mini train: a few thousand steps "
+            "need a higher lr, and a one-epoch warm-up makes the teacher read its lanes",
         ),
         "paper": Recipe(lr=5e-4, epochs=64, source="HiVT and FOKD papers"),
     }
