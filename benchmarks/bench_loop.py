@@ -10,7 +10,9 @@ threads:
 * ``loop``: one epoch of :func:`fokd_pyg.training.train` (its own per-epoch timer);
 * ``collate``: drawing and collating those batches alone;
 * with ``--distill``: one epoch of a FOKD student with a cached teacher
-  (:func:`fokd_pyg.distill.run.distill`) against a mapless epoch, both through the loop.
+  (:func:`fokd_pyg.distill.run.distill`) and one with the teacher run live on every
+  batch, against a mapless epoch, all through the loop (the cached epoch reads a cache
+  built before the timed rounds).
 
 and prints scenes/s and the ratios; results go to ``benchmarks/results/loop.json``.
 
@@ -81,11 +83,13 @@ def loop_epoch(config: TrainConfig, folder: Path) -> float:
     return float(record["seconds"])
 
 
-def distill_epoch(config: TrainConfig, teacher: Path, folder: Path) -> float:
+def distill_epoch(config: TrainConfig, teacher: Path, folder: Path, cached: bool = True) -> float:
+    """The loop's own seconds for epoch 0 of a FOKD run in ``folder``; ``cached``: the
+    teacher's outputs read from its cache, else the teacher run on every batch."""
     from fokd_pyg.distill.run import DistillOptions, distill
 
     config.out = str(folder)
-    distill(config, DistillOptions(teacher=str(teacher), cache_teacher=True))
+    distill(config, DistillOptions(teacher=str(teacher), cache_teacher=cached))
     record = json.loads((folder / "log.jsonl").read_text().splitlines()[0])
     return float(record["seconds"])
 
@@ -99,6 +103,7 @@ def main() -> None:
     parser.add_argument("--threads", type=int, default=1)
     parser.add_argument("--distill", action="store_true", help="also FOKD vs mapless epochs")
     parser.add_argument("--cache-dir", default=".cache/fokd")
+    parser.add_argument("--out", type=Path, default=RESULTS, help="results file")
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
     base = dict(
@@ -120,7 +125,7 @@ def main() -> None:
         root = Path(tmp)
         teacher = root / "teacher"
         if args.distill:
-            times.update(mapless_loop=[], fokd_loop=[])
+            times.update(mapless_loop=[], fokd_loop=[], fokd_live_loop=[])
             loop_epoch(TrainConfig(**{**vars(teacher_cfg)}), teacher)
             distill_epoch(TrainConfig(**{**vars(mapless_cfg)}), teacher / "last.pt", root / "w")
         for i in range(args.repeats):
@@ -132,6 +137,9 @@ def main() -> None:
                 times["mapless_loop"].append(loop_epoch(cfg, root / f"m{i}"))
                 cfg = TrainConfig(**vars(mapless_cfg))
                 times["fokd_loop"].append(distill_epoch(cfg, teacher / "last.pt", root / f"f{i}"))
+                cfg = TrainConfig(**vars(mapless_cfg))
+                live = distill_epoch(cfg, teacher / "last.pt", root / f"v{i}", cached=False)
+                times["fokd_live_loop"].append(live)
     scenes = len(dataset)
     medians = {k: statistics.median(v) for k, v in times.items()}
     rate = {k: scenes / v for k, v in medians.items()}
@@ -141,7 +149,9 @@ def main() -> None:
             ["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True
         ).stdout.strip(),
         "command": "python benchmarks/bench_loop.py "
-        + " ".join(f"--{k.replace('_', '-')} {v}" for k, v in vars(args).items() if v is not True)
+        + " ".join(
+            f"--{k.replace('_', '-')} {v}" for k, v in vars(args).items() if not isinstance(v, bool)
+        )
         + (" --distill" if args.distill else ""),
         "load_average": os.getloadavg(),
         "scenes": scenes,
@@ -158,15 +168,17 @@ def main() -> None:
     )
     if args.distill:
         result["fokd_over_mapless_seconds"] = medians["fokd_loop"] / medians["mapless_loop"]
+        live = medians["fokd_live_loop"] / medians["mapless_loop"]
+        result["fokd_live_over_mapless_seconds"] = live
         print(
-            f"FOKD epoch (cached teacher) / mapless epoch: "
-            f"{result['fokd_over_mapless_seconds']:.3f}"
+            f"FOKD epoch / mapless epoch: cached teacher "
+            f"{result['fokd_over_mapless_seconds']:.3f}, live teacher {live:.3f}"
         )
-    RESULTS.parent.mkdir(parents=True, exist_ok=True)
-    tmp = RESULTS.with_suffix(".tmp")
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    tmp = args.out.with_suffix(".tmp")
     tmp.write_text(json.dumps(result, indent=2))
-    tmp.replace(RESULTS)
-    print(f"wrote {RESULTS}")
+    tmp.replace(args.out)
+    print(f"wrote {args.out}")
 
 
 if __name__ == "__main__":
