@@ -46,6 +46,7 @@ def example_config(
         data=args.data,
         epochs=args.epochs,
         lr=recipe.lr or 5e-4,
+        warmup_epochs=recipe.warmup_epochs or 0.0,
         device=args.device,
         out=str(args.out),
     )
