@@ -23,8 +23,13 @@ mapless runs of the same tag are reused.
 ``--teacher-epochs 32`` trains the teachers longer than the mapless run and the students
 (``teacher-32ep`` folders, ``..._teacher-32ep.json``; the mapless runs are shared). With
 ``--jobs 2`` and several seeds the teachers of all seeds are trained first, two at a time.
-Seeds run in separate processes (say one per core) write the same results file: run the
-command once more with all the seeds, which trains nothing again, to tabulate them all.
+The results file gathers what several invocations trained: the seeds and runs it holds
+are kept and tabulated with the new ones (the settings must be the same; the teacher and
+mapless runs of a seed found again must give the same metrics). FOKD and its controls
+(``self-distilled``, ``no KD``) share one file per tag. ``--trained teacher=FILE
+--trained mapless=FILE`` continues a seed from those runs' weights (a checkpoint or the
+``weights/*.safetensors`` export) when their run folders are gone, e.g. to add the
+self-distillation control to a seed on another machine.
 
     python benchmarks/distill_efficacy.py --backbone hivt-64 --lr 5e-3 --jobs 2 \
         --data av1-mini:train --val-data av1-mini:val --epochs 12 --threads 2
@@ -46,10 +51,12 @@ import re
 import statistics
 import time
 from pathlib import Path
+from typing import Any
 
 from fokd_pyg.distill.output import MODE_MATCHINGS
 from fokd_pyg.evaluate import format_metrics
 from fokd_pyg.training import TrainConfig
+from fokd_pyg.training.comparison_file import merge_per_seed
 from fokd_pyg.training.experiment import (
     VARIANTS,
     ablations_for,
@@ -62,6 +69,9 @@ from fokd_pyg.training.experiment import (
 )
 
 RESULTS = Path(__file__).parent / "results"
+
+#: The comparison and its controls: their runs share one results file per tag.
+MAIN_VARIANTS = ("FOKD", "self-distilled", "no KD")
 
 
 def main() -> None:
@@ -110,6 +120,14 @@ def main() -> None:
         default=None,
         help=f"comma-separated student variants instead, of: {', '.join(VARIANTS)}",
     )
+    parser.add_argument(
+        "--trained",
+        action="append",
+        default=[],
+        metavar="RUN=FILE",
+        help="teacher=FILE or mapless=FILE: that run's checkpoint or .safetensors export "
+        "(the same settings) instead of training it; one seed only",
+    )
     parser.add_argument("--live-teacher", action="store_true", help="no teacher cache")
     parser.add_argument("--device", default="cpu", choices=["cpu", "cuda"])
     parser.add_argument("--threads", type=int, default=None)
@@ -146,6 +164,11 @@ def main() -> None:
         options["init_from_teacher"] = True
     start = time.perf_counter()
     seeds = [int(s) for s in args.seeds.split(",") if s]
+    trained = dict(item.partition("=")[::2] for item in args.trained)
+    if any(name not in ("teacher", "mapless") or not f for name, f in trained.items()):
+        parser.error(f"--trained: expected teacher=FILE or mapless=FILE, got {args.trained}")
+    if trained and len(seeds) != 1:
+        parser.error("--trained: with one seed only (the weights are one seed's)")
     bases = {
         seed: TrainConfig(
             backbone=args.backbone,
@@ -181,62 +204,69 @@ def main() -> None:
             log=lambda text, s=seed: print(f"[seed {s}] {text}", flush=True),
             jobs=args.jobs,
             teacher_epochs=args.teacher_epochs,
+            trained=trained,
         )
-    names = list(per_seed[seeds[0]])
-    table = {
-        name: {
-            key: statistics.mean(per_seed[s][name]["metrics"][key] for s in seeds)
-            for key in per_seed[seeds[0]][name]["metrics"]
-        }
-        for name in names
-    }
-    spread = {
-        name: {
-            key: statistics.stdev(per_seed[s][name]["metrics"][key] for s in seeds)
-            for key in per_seed[seeds[0]][name]["metrics"]
-        }
-        for name in names
-        if len(seeds) > 1
-    }
+    config = {k: str(v) if isinstance(v, Path) else v for k, v in vars(args).items()}
+    RESULTS.mkdir(parents=True, exist_ok=True)
+    # other distillation weights: the same run folder (teacher and mapless reused), its
+    # own results file; the controls (self-distilled, no KD) join FOKD's file
+    suffix = weights_tag(options) + teacher_tag(bases[seeds[0]], args.teacher_epochs)
+    if args.ablations:
+        suffix += "_ablations"
+    elif variants is not None and not set(variants) <= set(MAIN_VARIANTS):
+        suffix += "_" + re.sub(r"[^A-Za-z0-9]+", "-", "_".join(variants)).strip("-")
+    out = RESULTS / f"distill_efficacy_{tag}{suffix}.json"
+    merged = merge_per_seed(out, config, {str(k): v for k, v in per_seed.items()})
+    table, spread, counts = seed_statistics(merged)
     teacher_epochs = args.teacher_epochs or args.epochs
     print(
         f"\n{args.backbone}: {args.data} -> {args.val_data}, {args.epochs} epochs "
-        f"(teacher {teacher_epochs}), seeds {seeds}"
+        f"(teacher {teacher_epochs}), seeds {sorted(merged, key=int)} "
+        f"(runs per name: {counts})"
     )
     print(format_metrics(table))
     if spread:
         print("standard deviation over the seeds:")
         print(format_metrics(spread))
     closed = {}
-    for name in names[2:]:
-        closed[name] = gap_closed(table["teacher"], table["mapless"], table[name])
+    for name in [n for n in table if n not in ("teacher", "mapless")]:
+        same = seed_statistics({s: r for s, r in merged.items() if name in r})[0]
+        closed[name] = gap_closed(same["teacher"], same["mapless"], same[name])
         shown = ", ".join(
             f"{k} {v * 100:.0f} %" if v is not None else f"{k} n/a" for k, v in closed[name].items()
         )
-        print(f"gap closed by {name}: {shown}")
+        print(f"gap closed by {name} (its seeds): {shown}")
     wall = time.perf_counter() - start
     result = {
-        "config": {k: str(v) if isinstance(v, Path) else v for k, v in vars(args).items()},
-        "seeds": seeds,
+        "config": config,
+        "seeds": sorted(int(s) for s in merged),
+        "runs_per_name": counts,
         "wall_seconds": wall,
         "mean": table,
         "std": spread,
         "gap_closed": closed,
-        "per_seed": {str(k): v for k, v in per_seed.items()},
+        "per_seed": merged,
     }
-    RESULTS.mkdir(parents=True, exist_ok=True)
-    # other distillation weights: the same run folder (teacher and mapless reused), its
-    # own results file
-    suffix = weights_tag(options) + teacher_tag(bases[seeds[0]], args.teacher_epochs)
-    if args.ablations:
-        suffix += "_ablations"
-    elif variants is not None and list(variants) != ["FOKD"]:
-        suffix += "_" + re.sub(r"[^A-Za-z0-9]+", "-", "_".join(variants)).strip("-")
-    out = RESULTS / f"distill_efficacy_{tag}{suffix}.json"
     tmp = out.with_suffix(".tmp")
     tmp.write_text(json.dumps(result, indent=2))
     tmp.replace(out)
     print(f"wrote {out} ({wall / 60:.1f} min)")
+
+
+def seed_statistics(
+    per_seed: dict[str, dict[str, Any]],
+) -> tuple[dict[str, dict[str, float]], dict[str, dict[str, float]], dict[str, int]]:
+    """Per run name: the mean and the standard deviation of each metric over the seeds
+    that have the run (std only where two or more do), and how many seeds have it."""
+    names = list(dict.fromkeys(n for runs in per_seed.values() for n in runs))
+    mean, std, counts = {}, {}, {}
+    for name in names:
+        values = [runs[name]["metrics"] for runs in per_seed.values() if name in runs]
+        counts[name] = len(values)
+        mean[name] = {k: statistics.mean(v[k] for v in values) for k in values[0]}
+        if len(values) > 1:
+            std[name] = {k: statistics.stdev(v[k] for v in values) for k in values[0]}
+    return mean, std, counts
 
 
 if __name__ == "__main__":

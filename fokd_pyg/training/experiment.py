@@ -3,6 +3,7 @@ benchmark run this)."""
 
 from __future__ import annotations
 
+import json
 import multiprocessing
 import re
 import time
@@ -17,8 +18,9 @@ from torch_geometric.loader import DataLoader
 
 from fokd_pyg.distill.run import DistillOptions, distill, distilled_run_config
 from fokd_pyg.evaluate import evaluate
-from fokd_pyg.training.checkpoint import load_checkpoint, load_trained
+from fokd_pyg.training.checkpoint import load_checkpoint, load_trained, trained_weights
 from fokd_pyg.training.config import RUN_DEFINING_FIELDS, TrainConfig, with_defaults
+from fokd_pyg.training.errors import UserError
 from fokd_pyg.training.loop import train
 from fokd_pyg.training.setup import load_dataset, with_data_timing
 
@@ -28,6 +30,9 @@ __all__ = [
     "VARIANTS",
     "RUN_DEFINING_FIELDS",
     "ablations_for",
+    "check_trained",
+    "differing_fields",
+    "logged_seconds",
     "compare",
     "gap_closed",
     "reusable_run",
@@ -150,14 +155,49 @@ def reusable_run(out: Path, config: TrainConfig) -> str | None:
     if not path.exists():
         return None
     ckpt = load_checkpoint(path)
-    saved = with_defaults(dict(ckpt.get("config", {})))
+    if differing_fields(dict(ckpt.get("config", {})), config):
+        return None
+    return "finished" if ckpt["epoch"] + 1 >= config.epochs else "partial"
+
+
+def logged_seconds(folder: Path) -> float | None:
+    """The summed epoch seconds of the run log in ``folder`` (its training time, over
+    resumes), None without a log."""
+    log = Path(folder) / "log.jsonl"
+    if not log.is_file():
+        return None
+    records = [json.loads(line) for line in log.read_text().splitlines() if line.strip()]
+    return float(sum(r.get("seconds", 0.0) for r in records))
+
+
+def differing_fields(saved: dict[str, Any], config: TrainConfig) -> list[str]:
+    """The :data:`RUN_DEFINING_FIELDS` in which the run that saved config dict ``saved``
+    differs from the run ``config`` describes (fields the saved run predates at their
+    defaults)."""
+    saved = with_defaults(saved)
     if saved.get("distill"):
         # a run saved before a DistillOptions field existed ran with its default
         saved["distill"] = {**_DISTILL_DEFAULTS, **saved["distill"]}
     wanted = asdict(with_data_timing(config))  # as train() saves it
-    if any(saved.get(key) != wanted[key] for key in RUN_DEFINING_FIELDS):
-        return None
-    return "finished" if ckpt["epoch"] + 1 >= config.epochs else "partial"
+    return [key for key in RUN_DEFINING_FIELDS if saved.get(key) != wanted[key]]
+
+
+def check_trained(path: str | Path, config: TrainConfig, role: str) -> str:
+    """``path`` (a ``.pt`` checkpoint or ``.safetensors`` export) when it holds the run
+    ``config`` describes, to stand in for training it.
+
+    Raises:
+        UserError: naming the file, the role and the fields that differ.
+    """
+    if not Path(path).is_file():
+        raise UserError(f"{role} weights {path}: no such file")
+    differ = differing_fields(dict(trained_weights(path)[1]), config)
+    if differ:
+        raise UserError(
+            f"{role} weights {path} are not this comparison's {role} run: they differ in "
+            + ", ".join(differ)
+        )
+    return str(path)
 
 
 def _run_one(config: TrainConfig, options: DistillOptions | None) -> float:
@@ -245,6 +285,7 @@ def compare(
     log: Callable[[str], None] = print,
     jobs: int = 1,
     teacher_epochs: int | None = None,
+    trained: dict[str, str] | None = None,
 ) -> dict[str, dict[str, Any]]:
     """Train teacher, mapless baseline and FOKD variants with ``base``'s budget and seed,
     and evaluate each on ``val_data``.
@@ -266,10 +307,14 @@ def compare(
             of distillation, trained once. Its folder is ``teacher-<n>ep`` and the
             students' folders end in ``_teacher-<n>ep``, so that they sit beside those of
             the same-budget teacher; the mapless run is shared.
+        trained: ``"teacher"`` / ``"mapless"`` -> a checkpoint or ``.safetensors``
+            export of that run (:func:`check_trained`: the same run-defining settings),
+            used instead of training it: a comparison continued from shipped weights.
 
     Returns:
-        name -> ``{"seconds", "ckpt", "metrics"}`` (+ ``"gap_closed"`` for FOKD runs);
-        ``seconds`` is 0 for a run found finished.
+        name -> ``{"seconds", "ckpt", "metrics", "train_seconds"}`` (+ ``"gap_closed"``
+        for FOKD runs); ``seconds`` is 0 for a run found finished, ``train_seconds`` the
+        run log's summed epoch times (None for weights given in ``trained``).
     """
     root = Path(root)
     suffix = weights_tag(distill_options) + teacher_tag(base, teacher_epochs)
@@ -283,8 +328,13 @@ def compare(
     chosen = variants if variants is not None else {"FOKD": {}}
     # a self-distilled student needs the mapless run as its teacher: train it with the
     # teacher, before the students
-    first: dict[str, tuple[TrainConfig, DistillOptions | None]] = {"teacher": (teacher_cfg, None)}
-    if any(flags.get("mapless_teacher") for flags in chosen.values()):
+    given = {"teacher": teacher_cfg, "mapless": mapless_cfg}
+    for name, path in (trained or {}).items():
+        runs[name] = {"seconds": 0.0, "ckpt": check_trained(path, given[name], name)}
+    first: dict[str, tuple[TrainConfig, DistillOptions | None]] = {}
+    if "teacher" not in runs:
+        first["teacher"] = (teacher_cfg, None)
+    if "mapless" not in runs and any(flags.get("mapless_teacher") for flags in chosen.values()):
         first["mapless"] = (mapless_cfg, None)
     seconds = _run_all(first, jobs, base.threads, log)
     for name, (cfg, _) in first.items():
@@ -307,6 +357,7 @@ def compare(
     for entry in runs.values():
         model, _ = load_trained(entry["ckpt"], base.device)
         entry["metrics"] = evaluate(model, loader, device=base.device)
+        entry["train_seconds"] = logged_seconds(Path(entry["ckpt"]).parent)
     for name, entry in runs.items():
         if name not in ("teacher", "mapless"):
             entry["gap_closed"] = gap_closed(

@@ -9,11 +9,13 @@ import pytest
 
 from fokd_pyg.training import TrainConfig, train
 from fokd_pyg.training.checkpoint import load_checkpoint, save_checkpoint
+from fokd_pyg.training.errors import UserError
 from fokd_pyg.training.experiment import (
     ABLATIONS,
     LAMBDA_GRID,
     VARIANTS,
     ablations_for,
+    check_trained,
     compare,
     gap_closed,
     reusable_run,
@@ -21,6 +23,7 @@ from fokd_pyg.training.experiment import (
     train_teachers,
     weights_tag,
 )
+from fokd_pyg.training.export import export_trained
 
 VAL = "synthetic:scenes=6,seed=1000"
 
@@ -195,3 +198,32 @@ def test_a_run_saved_before_a_config_field_existed_is_reused(tmp_path: Path) -> 
     assert reusable_run(path.parent, teacher_config(base, tmp_path / "runs")) == "finished"
     warmed = replace(base, warmup_epochs=1.0)
     assert reusable_run(path.parent, teacher_config(warmed, tmp_path / "runs")) is None
+
+
+def test_compare_continues_from_exported_weights_of_its_teacher_and_mapless_runs(
+    tmp_path: Path,
+) -> None:
+    base = _base(tmp_path)
+    first = compare(base, VAL, tmp_path / "runs", log=lambda _: None)
+    weights = {}
+    for name in ("teacher", "mapless"):
+        weights[name] = str(tmp_path / f"{name}.safetensors")
+        export_trained(first[name]["ckpt"], weights[name])
+    # the run folders are gone (another machine): the exports stand in for them
+    chosen = {"self-distilled": VARIANTS["self-distilled"]}
+    later = compare(base, VAL, tmp_path / "later", chosen, log=lambda _: None, trained=weights)
+    assert not (tmp_path / "later" / "teacher").exists()
+    assert not (tmp_path / "later" / "mapless").exists()
+    for name in ("teacher", "mapless"):
+        assert later[name]["ckpt"] == weights[name] and later[name]["seconds"] == 0
+        assert later[name]["metrics"] == first[name]["metrics"]
+        assert later[name]["train_seconds"] is None
+    assert first["teacher"]["train_seconds"] > 0
+    control = load_checkpoint(later["self-distilled"]["ckpt"])["config"]["distill"]
+    assert control["teacher"] == weights["mapless"]
+    # weights of another run are refused, naming the fields
+    other = replace(base, seed=1)
+    with pytest.raises(UserError, match=r"teacher weights .* differ in seed$"):
+        compare(other, VAL, tmp_path / "x", log=lambda _: None, trained=weights)
+    with pytest.raises(UserError, match="no such file"):
+        check_trained(tmp_path / "none.safetensors", base, "teacher")
