@@ -79,7 +79,8 @@ def card(entries: dict[str, dict[str, Any]]) -> str:
             f"- role: {entry['role']}; backbone `{config['backbone']}`, input "
             f"`{config['input']}`, {entry['parameters']:,} parameters",
             f"- data: `{config['data']}`, seed {config['seed']}, {config['epochs']} epochs, "
-            f"batch {config['batch_size']}, lr {config['lr']}",
+            f"batch {config['batch_size']}, lr {config['lr']}"
+            + (f", warm-up {w:g} epoch(s)" if (w := config.get("warmup_epochs")) else ""),
             f"- trained with: `{entry['command']}` (code at commit {entry['trained_at']})",
             f"- exported at commit {entry['exported_at']} on {entry['date']}",
             f"- `{entry['val_data']}` (focal agents, K = 6): {metrics}",
