@@ -25,8 +25,8 @@ What a scene holds:
     successor of ``a`` or ``a`` as a predecessor of ``b``; ``predecessor`` is the reverse.
   - ``left`` / ``right``: every segment of a lane to the segment of its
     ``l_neighbor_id`` / ``r_neighbor_id`` lane whose midpoint is nearest to its own
-    midpoint (the rule of :mod:`fokd_pyg.data.argoverse2`). Both maps record an oncoming
-    lane as a left neighbour, so ``left`` can join lanes of opposite directions.
+    midpoint (the rule of :mod:`fokd_pyg.data.argoverse2_lanes`). Both maps record an
+    oncoming lane as a left neighbour, so ``left`` can join lanes of opposite directions.
 
 A scene whose city has no vector map in ``map_dir`` raises a
 :class:`~fokd_pyg.scene.SceneError` (field ``city``) naming the city and the expected

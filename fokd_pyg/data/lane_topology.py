@@ -44,7 +44,7 @@ Segment-level edges (:func:`lane_pair_edges`, :func:`side_edges`)
     to the first segment of each successor lane; ``predecessor`` is its reverse;
     ``left`` / ``right`` join every segment of a lane to the segment of its neighbour lane
     whose midpoint is nearest (the first such segment on a tie; the rule of
-    :mod:`fokd_pyg.data.argoverse2`). Edges are
+    :mod:`fokd_pyg.data.argoverse2_lanes`). Edges are
     sorted by (source, target) and free of duplicates.
 
 :func:`edge_scores` compares rebuilt lane-level pairs with true ones (precision, recall).

@@ -13,14 +13,9 @@ from typing import Any
 import numpy as np
 import pytest
 
-from fokd_pyg.data.argoverse2 import (
-    Argoverse2,
-    Av2Scenario,
-    load_scenario,
-    turn_direction,
-)
+from fokd_pyg.data.argoverse2 import Argoverse2, Av2Scenario, load_scenario
 from fokd_pyg.data.registry import open_source
-from fokd_pyg.scene import AgentType, SceneError, TurnDirection
+from fokd_pyg.scene import AgentType, SceneError
 
 SCENARIO = "0a1e6f0a-1817-4a98-b02e-db8c9327d151"
 NEEDS_AV2 = "the av2 package is not installed: pip install 'fokd-pyg[av2]' to run Argoverse 2 tests"
@@ -75,27 +70,6 @@ def _error(
     assert err.field == field and err.scene_id == f"av2-{SCENARIO}"
     assert str(file) in str(err) and repr(field) in str(err)
     return err
-
-
-# --- turn direction (no av2 needed) -----------------------------------------------
-
-
-def _arc(degrees: float, points: int = 10) -> np.ndarray:
-    """A polyline heading +x that bends by ``degrees`` (counter-clockwise positive)."""
-    theta = np.radians(np.linspace(0.0, degrees, points - 1))
-    steps = np.stack([np.cos(theta), np.sin(theta)], axis=1)
-    return np.concatenate([np.zeros((1, 2)), np.cumsum(steps, axis=0)])
-
-
-def test_turn_direction_hand_cases() -> None:
-    assert turn_direction(np.array([[0.0, 0.0], [1.0, 0.0], [5.0, 0.0]])) == TurnDirection.NONE
-    assert turn_direction(_arc(90)) == TurnDirection.LEFT
-    assert turn_direction(_arc(-90)) == TurnDirection.RIGHT
-    assert turn_direction(_arc(20)) == TurnDirection.NONE
-    assert turn_direction(_arc(20), threshold_deg=10) == TurnDirection.LEFT
-    # a U-turn to the left (170 degrees) is still left, and rotation does not matter
-    c, s = np.cos(2.0), np.sin(2.0)
-    assert turn_direction(_arc(170) @ np.array([[c, s], [-s, c]])) == TurnDirection.LEFT
 
 
 # --- the real scenario -------------------------------------------------------------

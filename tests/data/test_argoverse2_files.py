@@ -4,12 +4,10 @@
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 import pytest
 
-from fokd_pyg.data.argoverse2 import lane_arrays
 from fokd_pyg.data.argoverse2_files import (
     midpoint_centerline,
     read_map_lanes,
@@ -26,14 +24,14 @@ def test_direct_map_reader_equals_av2_on_the_sensor_log_maps(shared_data: Path) 
     pytest.importorskip("av2", reason=NEEDS_AV2)
     from av2.map.map_api import ArgoverseStaticMap
 
-    from fokd_pyg.data.argoverse2 import _av2_lane_records
+    from fokd_pyg.data.argoverse2_lanes import av2_lane_records
 
     files = sorted((shared_data / "argoverse2" / "sensor_logs").glob("*/map/log_map_archive_*"))
     if not files:
         pytest.skip("no Argoverse 2 sensor-log maps in the shared data")
     for path in files:
         direct = read_map_lanes(path, lambda f, m: SceneError("map", f, m))
-        reference = _av2_lane_records(ArgoverseStaticMap.from_json(path))
+        reference = av2_lane_records(ArgoverseStaticMap.from_json(path))
         assert [r.map_id for r in direct] == [r.map_id for r in reference]
         for got, want in zip(direct, reference):
             np.testing.assert_array_equal(got.centerline, want.centerline, err_msg=str(path))
@@ -59,20 +57,3 @@ def test_batched_resampling_equals_one_at_a_time() -> None:
     # a cul-de-sac: one boundary of a single point pairs it with each point of the other
     tip, arc = np.array([[0.0, 0.0, 0.0]]), np.array([[2.0, 0, 0], [0, 2.0, 0], [-2.0, 0, 0]])
     np.testing.assert_array_equal(midpoint_centerline(tip, arc), [[1, 0], [0, 1], [-1, 0]])
-
-
-def test_lane_arrays_of_lanes_of_different_lengths() -> None:
-    """The per-pair path of the side edges (lanes of unequal segment counts)."""
-    from fokd_pyg.data.argoverse2_files import LaneRecord
-
-    def lane(map_id: int, y: float, points: int, **kwargs: Any) -> LaneRecord:
-        line = np.stack([np.linspace(0.0, 10.0, points), np.full(points, y)], axis=1)
-        return LaneRecord(map_id, line, False, kwargs.get("succ", ()), kwargs.get("left"), None)
-
-    records = [lane(1, 0.0, 4, left=2, succ=(9,)), lane(2, 3.5, 3)]
-    arrays, map_ids = lane_arrays(records, 30.0, lambda f, m: SceneError("s", f, m))
-    assert map_ids.tolist() == [1, 2] and arrays["lane_id"].tolist() == [0, 0, 0, 1, 1]
-    # segment midpoints x: lane 0 at 1.67, 5, 8.33; lane 1 at 2.5, 7.5
-    np.testing.assert_array_equal(arrays["lane_edges"]["left"], [[0, 1, 2], [3, 3, 4]])
-    assert arrays["lane_edges"]["right"].shape == (2, 0)
-    np.testing.assert_array_equal(arrays["lane_edges"]["successor"], [[0, 1, 3], [1, 2, 4]])

@@ -189,7 +189,7 @@ def test_agrees_with_the_argoverse2_sensor_log_maps(shared_data: Path) -> None:
 
     from av2.map.map_api import ArgoverseStaticMap
 
-    from fokd_pyg.data.argoverse2 import _lanes
+    from fokd_pyg.data.argoverse2_lanes import av2_lane_arrays
     from fokd_pyg.scene import SceneError
 
     files = sorted((shared_data / "argoverse2" / "sensor_logs").glob("*/map/log_map_archive_*"))
@@ -197,7 +197,7 @@ def test_agrees_with_the_argoverse2_sensor_log_maps(shared_data: Path) -> None:
         pytest.skip("no Argoverse 2 sensor-log maps in ../shared/data")
     scenes = []
     for path in files:
-        arrays, _ = _lanes(
+        arrays, _ = av2_lane_arrays(
             ArgoverseStaticMap.from_json(path), 30.0, lambda f, m: SceneError("map", f, m)
         )
         scenes.append(SimpleNamespace(**arrays))
