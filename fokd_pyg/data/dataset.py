@@ -4,11 +4,12 @@
 ``torch_geometric.loader.DataLoader``, ``index_select``, ``shuffle`` and ``transform``
 work as usual) and returns :class:`~fokd_pyg.graph.SceneGraph` s.
 
-Cache layout: ``root/<source name>-<hash>/`` where ``hash`` is the first 12 hex digits of
-the SHA-1 of ``json({source: source.cache_key(), graph: build_graph arguments, schema:
-SCHEMA_VERSION})`` (keys sorted); the
-``build_graph`` arguments include its defaults, so changing a parameter, a default or the
-schema gives a new folder and a stale cache is never read. The folder holds
+Cache layout (its files and lock: :mod:`fokd_pyg.data.graph_cache_files`):
+``root/<source name>-<hash>/`` where ``hash`` is the first 12 hex digits of the SHA-1 of
+``json({source: source.cache_key(), graph: build_graph arguments, schema:
+SCHEMA_VERSION})`` (keys sorted); the ``build_graph`` arguments include its defaults, so
+changing a parameter, a default or the schema gives a new folder and a stale cache is
+never read. The folder holds
 
 * ``shard-NNNNN.pt``: ``shard_size`` consecutive graphs (256 by default, so Argoverse 1
   mini train is 14 files). A shard is a plain dict written by ``torch.save`` and read by
@@ -30,8 +31,8 @@ so shuffled access never touches the disk;
 memory: each shard is mapped only while it is opened, to find its tensors, and a graph's
 slices are then read with ``pread`` (:mod:`fokd_pyg.data.shard_file`), so that the pages
 an epoch has touched stay in the kernel's page cache instead of this process's resident
-memory. By default a cache larger than :func:`mmap_threshold` (a quarter of RAM) is read
-this way.
+memory. By default a cache larger than a quarter of RAM
+(:func:`~fokd_pyg.data.graph_cache_files.mmap_threshold`) is read this way.
 ``ds[i]`` slices a graph out as fresh tensors: a model that mutates its input cannot
 corrupt the cache.
 
@@ -65,22 +66,18 @@ when the process that started them is gone (killed), instead of building on.
 
 from __future__ import annotations
 
-import errno
 import hashlib
-import inspect
 import io
 import json
 import multiprocessing as mp
 import os
 import pickle
-import re
 import sys
 import time
 import warnings
-from collections.abc import Callable, Iterator
+from collections.abc import Callable
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from concurrent.futures.process import BrokenProcessPool
-from contextlib import ExitStack, contextmanager
 from pathlib import Path
 from typing import Any
 
@@ -97,6 +94,13 @@ from fokd_pyg.data.build_workers import (
     worker_build,
     worker_init,
 )
+from fokd_pyg.data.graph_cache_files import (
+    MANIFEST,
+    atomic_write_bytes,
+    cache_folder_name,
+    cache_lock,
+    mmap_threshold,
+)
 from fokd_pyg.data.shard_codec import (
     SCHEMA_VERSION,
     SHARD_FORMAT,
@@ -105,61 +109,10 @@ from fokd_pyg.data.shard_codec import (
 )
 from fokd_pyg.data.shard_file import file_backed
 from fokd_pyg.data.source import SceneSource
-from fokd_pyg.files import LockHeld, OutputError, atomic_write, exclusive_lock
-from fokd_pyg.graph import SceneGraph, build_graph
+from fokd_pyg.files import LockHeld
+from fokd_pyg.graph import SceneGraph
 
-__all__ = ["SCHEMA_VERSION", "SceneGraphDataset", "cache_folder_name", "mmap_threshold"]
-
-_MANIFEST = "manifest.json"
-
-
-def cache_folder_name(source: SceneSource, graph_kwargs: dict[str, Any]) -> tuple[str, dict]:
-    """``(folder name, hashed key)`` of the cache for ``source`` and graph arguments."""
-    bound = inspect.signature(build_graph).bind(None, **graph_kwargs)
-    bound.apply_defaults()
-    kwargs = {k: v for k, v in bound.arguments.items() if k != "scene"}
-    key = {"source": source.cache_key(), "graph": kwargs, "schema": SCHEMA_VERSION}
-    text = json.dumps(key, sort_keys=True, default=str)
-    digest = hashlib.sha1(text.encode()).hexdigest()[:12]
-    name = re.sub(r"[^A-Za-z0-9._-]+", "_", str(source.name)).strip("._-")[-60:] or "source"
-    return f"{name}-{digest}", json.loads(text)
-
-
-def mmap_threshold() -> int:
-    """Cache size in bytes above which the shards are memory-mapped by default:
-    ``$FOKD_MMAP_BYTES``, else a quarter of the machine's physical memory."""
-    env = os.environ.get("FOKD_MMAP_BYTES")
-    if env:
-        return int(env)
-    try:
-        return os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES") // 4
-    except (ValueError, OSError, AttributeError):  # pragma: no cover - not POSIX
-        return 4 << 30
-
-
-def _atomic_write(path: Path, payload: bytes) -> None:
-    with atomic_write(path) as f:
-        f.write(payload)
-
-
-@contextmanager
-def _cache_lock(cache_dir: Path, wait: bool = True) -> Iterator[None]:
-    """An exclusive lock on ``cache_dir`` (a sibling lock file), or none on a read-only
-    file system when the cache is complete (it is then read as it is; only a rebuild
-    would write, and that fails naming the file). ``wait=False``: raise
-    :class:`~fokd_pyg.files.LockHeld` when another process holds it."""
-    with ExitStack() as stack:
-        try:
-            cache_dir.parent.mkdir(parents=True, exist_ok=True)
-            lock = cache_dir.parent / f".{cache_dir.name}.lock"
-            stack.enter_context(exclusive_lock(lock, wait=wait))
-        except OSError as exc:
-            unwritable = exc.errno in (errno.EROFS, errno.EACCES, errno.EPERM)
-            if not (unwritable and (cache_dir / _MANIFEST).is_file()):
-                raise OutputError(
-                    exc.errno, f"cannot lock the graph cache {cache_dir}: {exc.strerror or exc}"
-                ) from exc
-        yield
+__all__ = ["SCHEMA_VERSION", "SceneGraphDataset"]
 
 
 class SceneGraphDataset(Dataset):
@@ -181,7 +134,7 @@ class SceneGraphDataset(Dataset):
             caches beyond RAM. A shard file replaced since the dataset opened it (by
             another process's rebuild) raises an ``OSError`` naming it: open the dataset
             again. None (the default): when the cache is larger than
-            :func:`mmap_threshold`.
+            :func:`~fokd_pyg.data.graph_cache_files.mmap_threshold`.
 
     ``ds[i]`` is the :class:`~fokd_pyg.graph.SceneGraph` of ``source[i]``.
 
@@ -230,7 +183,7 @@ class SceneGraphDataset(Dataset):
         # run that started the worker, which waits for it: refuse instead of waiting.
         script, locked = reimported_main_script(), False
         try:
-            with _cache_lock(self.cache_dir, wait=script is None):
+            with cache_lock(self.cache_dir, wait=script is None):
                 locked = True
                 self._open(workers, progress, shard_size)
         except LockHeld as exc:
@@ -310,12 +263,12 @@ class SceneGraphDataset(Dataset):
             manifest["shards"] = [built.get(s["file"], s) for s in manifest["shards"]]
             self._cache_bytes = sum(int(s.get("bytes", 0)) for s in manifest["shards"])
             text = json.dumps({"format": SHARD_FORMAT, **manifest}, indent=1)
-            _atomic_write(self.cache_dir / _MANIFEST, text.encode())
+            atomic_write_bytes(self.cache_dir / MANIFEST, text.encode())
         self._shards = [loaded[s["file"]] for s in manifest["shards"]]
         self._where = [(j, i) for j, shard in enumerate(self._shards) for i in range(len(shard))]
 
     def _read_manifest(self) -> dict[str, Any] | None:
-        path = self.cache_dir / _MANIFEST
+        path = self.cache_dir / MANIFEST
         if not path.exists():
             return None
         try:

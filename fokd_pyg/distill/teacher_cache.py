@@ -30,9 +30,9 @@ outputs non-finite values is an error naming the scenes.
 instead of read: the OS pages rows in as graphs are indexed, so a cache larger than
 memory can be trained from. :func:`build_teacher_cache` follows the graph cache's
 setting (``TrainConfig.cache_mmap``, which its dataset carries) unless told; ``auto``
-maps a file larger than :func:`~fokd_pyg.data.dataset.mmap_threshold`. The checksum and
-the finiteness check read the tensors in chunks of 16 MiB, in both modes, so that
-validation never holds a second copy of a field. Building still gathers the whole cache
+maps a file larger than :func:`~fokd_pyg.data.graph_cache_files.mmap_threshold`. The
+checksum and the finiteness check read the tensors in chunks of 16 MiB, in both modes, so
+that validation never holds a second copy of a field. Building still gathers the whole cache
 in memory before writing it (then re-opens it mapped).
 
 Reading the cache back into batches: :mod:`fokd_pyg.distill.teacher_annotated`.
@@ -52,7 +52,7 @@ from torch import Tensor, nn
 from torch_geometric.loader import DataLoader
 from tqdm.auto import tqdm
 
-from fokd_pyg.data.dataset import mmap_threshold
+from fokd_pyg.data.graph_cache_files import mmap_threshold
 from fokd_pyg.distill.cache_integrity import CHUNK, flat_chunks, non_finite_field, tensors_digest
 from fokd_pyg.distill.goal_heatmap import GOAL_HEATMAP, PAPER_TOP_N, top_goals
 from fokd_pyg.distill.teacher_annotated import (
@@ -176,7 +176,7 @@ class TeacherCache:
             path: Cache file.
             key: What it must have been built for.
             mmap: Memory-map the tensors (True), read them (False), or map a file larger
-                than :func:`~fokd_pyg.data.dataset.mmap_threshold` (None).
+                than :func:`~fokd_pyg.data.graph_cache_files.mmap_threshold` (None).
         """
         if not path.is_file():
             return None

@@ -17,7 +17,7 @@ import pytest
 import torch
 from torch_geometric.loader import DataLoader
 
-import fokd_pyg.data.dataset as dataset_module
+import fokd_pyg.data.graph_cache_files as cache_files_module
 from fokd_pyg.data.dataset import SceneGraphDataset
 from fokd_pyg.data.scene_files import SceneFiles, save_scene
 from fokd_pyg.graph import SceneGraph, build_graph
@@ -230,7 +230,7 @@ def test_cache_key_covers_source_params_and_schema(
         open_ds(random_source(3), tmp_path, graph_kwargs={"radius": 20.0}).cache_dir,
         open_ds(random_source(3, seed=1), tmp_path).cache_dir,
     }
-    monkeypatch.setattr(dataset_module, "SCHEMA_VERSION", 999)
+    monkeypatch.setattr(cache_files_module, "SCHEMA_VERSION", 999)
     others.add(open_ds(random_source(3), tmp_path).cache_dir)
     assert len(others) == 3 and base not in others
 
@@ -409,7 +409,7 @@ def test_a_complete_cache_reads_on_a_read_only_file_system(
     def read_only(*args: Any, **kwargs: Any) -> Any:
         raise OSError(errno.EROFS, "Read-only file system")
 
-    monkeypatch.setattr(dataset_module, "exclusive_lock", read_only)
+    monkeypatch.setattr(cache_files_module, "exclusive_lock", read_only)
     ds = open_ds(source, tmp_path, shard_size=4)  # complete: read without the lock
     assert_same_graph(ds[4], build_graph(source[4]))
     with pytest.raises(OutputError, match="cannot lock the graph cache .*Read-only"):
