@@ -19,7 +19,7 @@ from the live teacher (it keeps the same goals, in the same order, with the same
 values). A teacher with a ``goal_search`` switch is run with it off while
 the cache is built: goal KD never reads the goal sets its evaluation searches for, and
 the search dominates its eval forward; its cached ``loc`` / ``pi`` are then those of its
-``K`` most probable goals.
+``K`` most probable goals. The goal helpers: :mod:`~fokd_pyg.distill.teacher_cache_goals`.
 
 The file carries a SHA-256 of its tensors (:func:`tensors_digest`: names, dtypes,
 shapes and bytes). A cache whose tensors do not match it, or hold a NaN or infinite
@@ -53,13 +53,20 @@ from torch_geometric.loader import DataLoader
 from tqdm.auto import tqdm
 
 from fokd_pyg.data.graph_cache_files import mmap_threshold
-from fokd_pyg.distill.cache_integrity import CHUNK, flat_chunks, non_finite_field, tensors_digest
-from fokd_pyg.distill.goal_heatmap import GOAL_HEATMAP, PAPER_TOP_N, top_goals
+from fokd_pyg.distill.cache_integrity import non_finite_field, tensors_digest
+from fokd_pyg.distill.goal_heatmap import PAPER_TOP_N
 from fokd_pyg.distill.teacher_annotated import (
     GOAL_STORE,
     OUTPUTS,
     TeacherAnnotated,
     teacher_outputs_from_batch,
+)
+from fokd_pyg.distill.teacher_cache_goals import (
+    GOAL_OUTPUTS,
+    goal_chunk,
+    goal_problem,
+    is_goal_teacher,
+    with_goals,
 )
 from fokd_pyg.files import atomic_write
 from fokd_pyg.nn.taps import TapRecord, TapRecorder
@@ -76,34 +83,6 @@ __all__ = [
 
 #: Format of the cache file (part of the key ``fokd distill`` gives it).
 CACHE_VERSION = 3
-#: Per-agent outputs a goal-based teacher adds (stored in float32 / bool).
-_GOAL_OUTPUTS = ("goal_frame", "target_mask")
-#: Cached goal field -> the teacher output it holds (per goal).
-_GOAL_FIELDS = {"pos": "goal", "log_prob": "goal_log_prob"}
-
-
-def _goal_problem(goals: dict[str, Tensor], num_graphs: int) -> str | None:
-    """Why the cached goals are malformed (missing fields, lengths, scene order), or None."""
-    wanted = {*_GOAL_FIELDS, "agent", "scene"}
-    if set(goals) != wanted:
-        return f"goal fields {sorted(goals)}, expected {sorted(wanted)}"
-    count = goals["scene"].shape[0]
-    if any(v.shape[0] != count for v in goals.values()) or goals["pos"].shape[1:] != (2,):
-        return "goal fields of different lengths"
-    for chunk in flat_chunks(goals["scene"]):
-        if chunk.numel() and (int(chunk.min()) < 0 or int(chunk.max()) >= num_graphs):
-            return f"goal scene index outside 0..{num_graphs - 1}"
-    scene = goals["scene"]
-    for start in range(0, count, CHUNK):
-        piece = scene[max(start - 1, 0) : start + CHUNK]
-        if piece.numel() > 1 and bool((piece[1:] < piece[:-1]).any()):
-            return "goals not sorted by scene"
-    return None
-
-
-def _with_goals(fields: dict[str, Tensor], goals: dict[str, Tensor] | None) -> dict[str, Tensor]:
-    """What the checksum covers: the per-agent fields and the goals (``goal/<name>``)."""
-    return {**fields, **{f"goal/{k}": v for k, v in (goals or {}).items()}}
 
 
 class TeacherCache:
@@ -159,7 +138,7 @@ class TeacherCache:
             "fields": self.fields,
             "ptr": self.ptr,
             "key": json.dumps(self.key),
-            "sha256": tensors_digest(_with_goals(self.fields, self.goals), self.ptr),
+            "sha256": tensors_digest(with_goals(self.fields, self.goals), self.ptr),
         }
         if self.goals is not None:
             payload.update(goals=self.goals, goal_top_n=self.goal_top_n)
@@ -192,20 +171,20 @@ class TeacherCache:
         if stored != key:
             warnings.warn(f"teacher cache {path} is stale (other key); rebuilding", stacklevel=2)
             return None
-        if tensors_digest(_with_goals(fields, goals), ptr) != checksum:
+        if tensors_digest(with_goals(fields, goals), ptr) != checksum:
             warnings.warn(
                 f"teacher cache {path} fails its checksum (tensors changed); rebuilding",
                 stacklevel=2,
             )
             return None
-        bad = non_finite_field(_with_goals(fields, goals))
+        bad = non_finite_field(with_goals(fields, goals))
         if bad is not None:
             warnings.warn(
                 f"teacher cache {path}: field {bad!r} holds NaN or infinite values; rebuilding",
                 stacklevel=2,
             )
             return None
-        problem = None if goals is None else _goal_problem(goals, int(ptr.numel() - 1))
+        problem = None if goals is None else goal_problem(goals, int(ptr.numel() - 1))
         if problem is not None:
             warnings.warn(f"teacher cache {path}: {problem}; rebuilding", stacklevel=2)
             return None
@@ -230,28 +209,6 @@ def graph_cache_mmap(dataset: Any) -> bool | None:
             return value if value is None else bool(value)
         dataset, seen = getattr(dataset, "dataset", None), seen + 1
     return None
-
-
-def _is_goal_teacher(teacher: nn.Module) -> bool:
-    return getattr(teacher, "output_distribution", None) == GOAL_HEATMAP
-
-
-def _goal_chunk(out: dict[str, Tensor], batch: Any, first: int, top_n: int) -> dict[str, Tensor]:
-    """The ``top_n`` goals per agent of one batch's output, with their agent's row within
-    its scene and the dataset index ``first + b`` of its scene ``b``."""
-    missing = [k for k in ("goal", "goal_log_prob", "goal_agent", *_GOAL_OUTPUTS) if k not in out]
-    if missing:
-        raise KeyError(f"the goal-heat-map teacher's output lacks {missing}")
-    agent = batch["agent"]
-    keep = top_goals(out["goal_log_prob"].detach(), out["goal_agent"], top_n)
-    rows = out["goal_agent"][keep]
-    scene = agent.batch[rows]
-    chunk = {
-        name: out[key][keep].detach().to("cpu", torch.float32) for name, key in _GOAL_FIELDS.items()
-    }
-    chunk["agent"] = (rows - agent.ptr[scene]).to("cpu", torch.int32)
-    chunk["scene"] = (scene + first).to("cpu", torch.int32)
-    return chunk
 
 
 def _records(
@@ -296,7 +253,7 @@ def build_teacher_cache(
         raise ValueError(f"goal_top_n must be >= 1, got {goal_top_n}")
     if mmap is None:
         mmap = graph_cache_mmap(dataset)
-    goal_teacher = _is_goal_teacher(teacher)
+    goal_teacher = is_goal_teacher(teacher)
     cached = TeacherCache.load(path, key, mmap)
     if cached is not None and goal_teacher and cached.goal_top_n != goal_top_n:
         warnings.warn(
@@ -365,9 +322,9 @@ def _build(
         for name in OUTPUTS:
             chunks.setdefault(f"out/{name}", []).append(out[name].detach().to("cpu", dtype))
         if goal_top_n is not None:
-            for name, value in _goal_chunk(out, batch, first, goal_top_n).items():
+            for name, value in goal_chunk(out, batch, first, goal_top_n).items():
                 goal_chunks.setdefault(name, []).append(value)
-            for name in _GOAL_OUTPUTS:
+            for name in GOAL_OUTPUTS:
                 wanted = torch.bool if name == "target_mask" else torch.float32
                 chunks.setdefault(f"out/{name}", []).append(out[name].detach().to("cpu", wanted))
             _check_finite({f"goal/{k}": v for k, v in goal_chunks.items()}, batch, path)
