@@ -33,6 +33,7 @@ from fokd_pyg.distill.schedule import Constant, parse_schedule
 from fokd_pyg.distill.teacher_cache import (
     CACHE_VERSION,
     TeacherAnnotated,
+    TeacherCache,
     build_teacher_cache,
     teacher_outputs_from_batch,
 )
@@ -121,6 +122,7 @@ class DistillObjective(nn.Module):
         self.distiller = distiller
         self._cache = cache  # {"path": Path, "key": dict} when the teacher is cached
         self.cached = False
+        self._teacher_cache: TeacherCache | None = None  # once prepare_dataset built it
 
     @property
     def predictor(self) -> nn.Module:
@@ -142,12 +144,14 @@ class DistillObjective(nn.Module):
             if dist.is_initialized():
                 dist.barrier()
         self.cached = True
-        return TeacherAnnotated(dataset, cache)
+        self._teacher_cache = cache
+        return TeacherAnnotated(dataset, cache, attach_rows=False)
 
     def forward(self, batch: HeteroData, epoch: int = 0) -> dict[str, Tensor]:
         teacher = None
         if self.cached:
-            teacher = teacher_outputs_from_batch(batch, self.distiller.feature_taps)
+            taps = self.distiller.feature_taps
+            teacher = teacher_outputs_from_batch(batch, taps, self._teacher_cache)
         return self.distiller(batch, epoch, teacher_outputs=teacher)
 
 

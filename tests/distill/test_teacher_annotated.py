@@ -7,9 +7,17 @@ from typing import Any
 
 import pytest
 import torch
+from torch_geometric.data import Batch
 
 from fokd_pyg.data.synthetic import SyntheticTown
-from fokd_pyg.distill.teacher_annotated import PREFIX, TeacherAnnotated
+from fokd_pyg.distill.teacher_annotated import (
+    OUTPUTS,
+    PREFIX,
+    TeacherAnnotated,
+    batch_cache_rows,
+    teacher_outputs_from_batch,
+)
+from fokd_pyg.distill.teacher_cache import TeacherCache
 from fokd_pyg.graph import build_graph
 
 
@@ -42,3 +50,54 @@ def test_rows_are_attached_as_fresh_tensors_and_mismatches_are_refused() -> None
     wrong = TeacherAnnotated(graphs, _Cache([n + 1 for n in cache.agents]))  # type: ignore[arg-type]
     with pytest.raises(ValueError, match="rows of graph 0 .* do not match its agents"):
         wrong[0]
+
+
+def _numbered_cache(graphs: list[Any]) -> TeacherCache:
+    """A cache whose row ``r`` holds ``r`` in every entry (so order errors show)."""
+    counts = torch.tensor([g["agent"].num_nodes for g in graphs])
+    ptr = torch.cat([torch.zeros(1, dtype=torch.long), counts.cumsum(0)])
+    rows = torch.arange(int(ptr[-1]), dtype=torch.float32)
+    fields = {
+        "tap/global": rows[:, None].expand(-1, 4).half(),
+        "mask/global": torch.ones(rows.numel(), dtype=torch.bool),
+        "out/loc": rows.view(-1, 1, 1, 1).expand(-1, 6, 3, 2).half(),
+        "out/scale": torch.ones(rows.numel(), 6, 3, 2).half(),
+        "out/pi": rows[:, None].expand(-1, 6).half(),
+    }
+    return TeacherCache(fields, ptr, {"k": 1})
+
+
+def test_rows_gathered_per_batch_equal_the_attached_rows_in_a_shuffled_batch() -> None:
+    graphs = [build_graph(s) for s in SyntheticTown(scenes=7, seed=2)]
+    cache = _numbered_cache(graphs)
+    order = [5, 0, 3, 6, 1]
+    indexed = TeacherAnnotated(graphs, cache, attach_rows=False)
+    attached = TeacherAnnotated(graphs, cache)
+    assert not any(k.startswith(PREFIX) for k in indexed[2]["agent"].keys())
+    gathered_batch = Batch.from_data_list([indexed[i] for i in order])
+    attached_batch = Batch.from_data_list([attached[i] for i in order])
+    gathered = teacher_outputs_from_batch(gathered_batch, ["global"], cache)
+    read = teacher_outputs_from_batch(attached_batch, ["global"])
+    for name in OUTPUTS:
+        assert torch.equal(gathered["out"][name], read["out"][name]), name
+    assert torch.equal(gathered["taps"]["global"].value, read["taps"]["global"].value)
+    # by hand: the batch's first agent is the first agent of graph 5
+    first_row = int(cache.ptr[5])
+    assert gathered["out"]["pi"][0, 0].item() == first_row
+    expected = torch.cat([torch.arange(int(cache.ptr[i]), int(cache.ptr[i + 1])) for i in order])
+    assert torch.equal(gathered["out"]["loc"][:, 0, 0, 0], expected.float())
+    # one graph, unbatched
+    single = teacher_outputs_from_batch(indexed[3], ["global"], cache)
+    assert torch.equal(single["out"]["pi"][:, 0], torch.arange(*cache.ptr[3:5].tolist()).float())
+
+
+def test_gathering_refuses_a_graph_whose_rows_do_not_match_naming_its_scene() -> None:
+    graphs = [build_graph(s) for s in SyntheticTown(scenes=3, seed=4)]
+    cache = _numbered_cache(graphs)
+    cache.ptr = cache.ptr.clone()
+    cache.ptr[1] += 1  # graph 0 one row more, graph 1 one fewer
+    batch = Batch.from_data_list(
+        [TeacherAnnotated(graphs, cache, attach_rows=False)[i] for i in (1, 2)]
+    )
+    with pytest.raises(ValueError, match=rf"rows of graph 1 \({graphs[1].scene_id}\) do not match"):
+        batch_cache_rows(batch, cache)
