@@ -12,6 +12,7 @@ from __future__ import annotations
 from dataclasses import MISSING, dataclass, fields
 from typing import Any
 
+from fokd_pyg.nn.registry import BACKBONES
 from fokd_pyg.training.options import FROM_RECIPE, check_fields, option
 
 __all__ = ["INPUTS", "RUN_DEFINING_FIELDS", "TrainConfig", "check_config", "with_defaults"]
@@ -30,10 +31,7 @@ class TrainConfig:
     None: fresh initialisation.
     """
 
-    backbone: str = option(
-        "hivt-64", "backbone (fokd_pyg.nn.registry.BACKBONES: hivt-64, hivt-128, vectornet, "
-        "track-mlp)",
-    )  # fmt: skip
+    backbone: str = option("hivt-64", f"backbone: {', '.join(BACKBONES)}")
     input: str = option("map", "map-based teacher or mapless model", "choice", choices=INPUTS)
     data: str = option("synthetic", "training data source spec (fokd_pyg.data.registry)")
     val_data: str | None = option(None, "validation source, evaluated after every epoch")
