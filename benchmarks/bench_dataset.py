@@ -5,7 +5,9 @@ from a memory-mapped cache.
 train, 3,552 scenes) built from scratch with 0, 1 and 2 worker processes in the same
 run, so that the three come from the same machine state (``--repeats`` rounds, in turn).
 Each build is timed from ``SceneGraphDataset(...)`` to its return: reading every scene
-from the source (for ``av1-mini`` that includes rebuilding the lane topology), building
+from the source as a run of ``--backbone`` opens it (for ``av1-mini`` the lane graph is
+rebuilt from the geometry only for a backbone that reads lane edges: ``--backbone
+lanegcn``; the default, HiVT-64, reads none, as the official HiVT preprocessing), building
 its graph, encoding and writing the shards, and loading, checksumming and decoding every
 shard in the parent. The process pool's first start (the forkserver importing torch) is
 timed apart, once, before the builds; later pools reuse the server. ``ms per scene per
@@ -54,6 +56,7 @@ from fokd_pyg.data.registry import open_source
 from fokd_pyg.data.shard_codec import encode_shard
 from fokd_pyg.data.source import SceneSource
 from fokd_pyg.graph import build_graph
+from fokd_pyg.nn.registry import reads_lane_edges
 from fokd_pyg.scene import Scene
 from fokd_pyg.training import TrainConfig, load_dataset
 
@@ -132,9 +135,16 @@ def stage_split(source: SceneSource, count: int) -> dict[str, float]:
 
 
 def bench_builds(args: argparse.Namespace) -> dict[str, Any]:
-    source = open_source(args.source)
+    lane_edges = reads_lane_edges(args.backbone)
+    source = open_source(args.source, lane_edges=lane_edges)
     n = len(source)
-    result: dict[str, Any] = {"source": args.source, "scenes": n, "shard_size": args.shard_size}
+    result: dict[str, Any] = {
+        "source": args.source,
+        "backbone": args.backbone,
+        "lane_graph": lane_edges,
+        "scenes": n,
+        "shard_size": args.shard_size,
+    }
     result["load_average_at_start"] = load()
     result["stages_in_process"] = stage_split(source, args.shard_size)
     with tempfile.TemporaryDirectory(prefix="fokd-bench-dataset-") as root:
@@ -192,13 +202,12 @@ def bench_builds(args: argparse.Namespace) -> dict[str, Any]:
         }
     result["load_average_at_end"] = load()
     result["note"] = (
-        "the trainings and tests sharing this 2-core machine take CPU time from the "
-        "builds (load average above); the wall-clock ratios between worker counts need a "
-        "quiet machine to be final. ms_per_scene_per_core = wall x max(1, workers) / "
-        "scenes, the whole build: reading the scenes (for av1-mini with the lane-topology "
-        "rebuild), build_graph, encoding and writing the shards, loading them in the "
-        "parent. cpu_s: CPU time of the builders (the workers, or this process for 0 "
-        "workers) plus, with workers, this process's"
+        "on a machine shared with other jobs (load average above) the wall-clock ratios "
+        "between worker counts are not final. ms_per_scene_per_core = wall x max(1, "
+        "workers) / scenes, the whole build: reading the scenes (for av1-mini the lane "
+        "graph rebuild only when lane_graph is true), build_graph, encoding and writing "
+        "the shards, loading them in the parent. cpu_s: CPU time of the builders (the "
+        "workers, or this process for 0 workers) plus, with workers, this process's"
     )
     result.update(bench_access(source, args.shard_size))
     return result
@@ -351,7 +360,7 @@ def write_part(out: Path, key: str, part: dict[str, Any]) -> None:
         content = json.loads(out.read_text())
     except (OSError, ValueError):
         content = {}
-    content = {k: v for k, v in content.items() if k in ("builds", "mmap_training")}
+    content = {k: v for k, v in content.items() if k.startswith("builds") or k == "mmap_training"}
     content[key] = part
     out.parent.mkdir(parents=True, exist_ok=True)
     tmp = out.with_name(f".{out.name}.{os.getpid()}.tmp")
@@ -362,6 +371,9 @@ def write_part(out: Path, key: str, part: dict[str, Any]) -> None:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--source", default="av1-mini:train", help="source spec")
+    parser.add_argument(
+        "--backbone", default="hivt-64", help="open the source as a run of it would"
+    )
     parser.add_argument("--workers", type=int, nargs="+", default=[0, 1, 2])
     parser.add_argument("--repeats", type=int, default=1, help="rounds of the builds")
     parser.add_argument("--shard-size", type=int, default=256)
@@ -374,7 +386,8 @@ def main() -> None:
     if args.mmap_train:
         key, part = "mmap_training", {**info, **bench_mmap_training(args)}
     else:
-        key, part = "builds", {**info, **bench_builds(args)}
+        key = "builds" if args.backbone == "hivt-64" else f"builds_{args.backbone}"
+        part = {**info, **bench_builds(args)}
     print(json.dumps(part, indent=1))
     write_part(args.out, key, part)
 

@@ -138,6 +138,7 @@ def eval_command(args: argparse.Namespace) -> int:
 
     from fokd_pyg.data.registry import check_source
     from fokd_pyg.evaluate import evaluate, format_metrics
+    from fokd_pyg.nn.registry import reads_lane_edges
     from fokd_pyg.training import TrainConfig, load_dataset, load_trained, trained_config
     from fokd_pyg.training.options import cli_defaults, given_values
     from fokd_pyg.training.setup import check_timing, open_scenes
@@ -149,7 +150,8 @@ def eval_command(args: argparse.Namespace) -> int:
     configs = {ckpt: trained_config(ckpt) for ckpt in args.ckpt}  # every file read first
     needs_lanes = any(c.input == "map" for c in configs.values())
     check_source(args.data, needs_lanes=needs_lanes, label="--data")
-    source = open_scenes(args.data, "--data")
+    lane_edges = any(reads_lane_edges(c.backbone) for c in configs.values())
+    source = open_scenes(args.data, "--data", lane_edges=lane_edges)
     _check_goal_objective(args.goal_objective)
     models = {ckpt: load_trained(ckpt, device) for ckpt in args.ckpt}
     for ckpt, (model, _) in models.items():  # a timing mismatch fails before any graph

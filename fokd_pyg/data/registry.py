@@ -141,15 +141,26 @@ def check_source(spec: str, needs_lanes: bool = False, label: str = "data") -> s
     return spec
 
 
-def open_source(spec: str) -> SceneSource:
-    """Open the scene source a spec names (see the module docstring)."""
+def open_source(spec: str, lane_edges: bool = True) -> SceneSource:
+    """Open the scene source a spec names (see the module docstring).
+
+    Args:
+        spec: The source spec.
+        lane_edges: Derive the lane -> lane relations where that is costly: False opens
+            Argoverse 1 mini without its geometric rebuild of the lane graph (only the
+            successor / predecessor edges within each lane), for the backbones that do
+            not read it (:func:`fokd_pyg.nn.registry.reads_lane_edges`). The other
+            sources read their lane graph from the data at no extra cost and keep it.
+    """
     check_source(spec, label="source")
     ranged = split_range(spec)
     if ranged is not None:
         inner, start, stop = ranged
-        return SceneRange(open_source(inner), start, stop)
+        return SceneRange(open_source(inner, lane_edges), start, stop)
     kind, arg = _kind_and_arg(spec)
     cls = _source_class(kind)
     if kind == "synthetic":
         return cls(**parse_params(arg))
+    if "lane_topology" in inspect.signature(cls).parameters:
+        return cls(arg, lane_topology=lane_edges)
     return cls(arg)

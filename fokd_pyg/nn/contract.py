@@ -28,6 +28,12 @@ map-based teacher, ``"mapless"`` the mapless student (the same word as ``fokd tr
 layer attends to scene-graph nodes reads the node type :data:`MAP_NODES` names for its
 input: ``lane`` nodes with the map, the tracks' ``proxy`` nodes without.
 
+Optionally a backbone declares ``reads_lane_edges = True`` (a class attribute; False
+when absent) when its forward reads the lane -> lane edge types (``successor``,
+``predecessor``, ``left``, ``right``): a source whose lane graph is costly to derive
+(Argoverse 1 mini rebuilds it from the geometry) then derives it, and skips it for the
+backbones that never look at it (:func:`fokd_pyg.nn.registry.reads_lane_edges`).
+
 Optionally a backbone defines its own loss, used instead of the library's prediction
 loss (:func:`fokd_pyg.losses.prediction_loss`): ``prediction_loss(out, data) -> dict`` of
 an output of its forward (``fokd train``, and the student's ``L_pred`` in distillation),
@@ -135,6 +141,8 @@ class BackboneContractError(TypeError):
 
 def _problems(model: nn.Module) -> list[str]:
     problems: list[str] = []
+    if not isinstance(getattr(model, "reads_lane_edges", False), bool):
+        problems.append("reads_lane_edges (a bool, when declared)")
     dist = getattr(model, "output_distribution", None)
     if dist not in OUTPUT_DISTRIBUTIONS:
         problems.append(f"output_distribution (one of {OUTPUT_DISTRIBUTIONS}, got {dist!r})")

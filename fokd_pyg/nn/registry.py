@@ -22,6 +22,7 @@ __all__ = [
     "backbone_class",
     "build_backbone",
     "check_backbone_name",
+    "reads_lane_edges",
 ]
 
 
@@ -62,6 +63,12 @@ def backbone_class(name: str) -> type[nn.Module]:
     """The class of backbone ``name`` (its contract's class attributes, without building)."""
     spec = check_backbone_name(name)
     return getattr(importlib.import_module(spec.module), spec.cls)
+
+
+def reads_lane_edges(name: str) -> bool:
+    """Whether backbone ``name`` reads the lane -> lane edge types (its class's optional
+    ``reads_lane_edges`` declaration, :mod:`fokd_pyg.nn.contract`)."""
+    return bool(getattr(backbone_class(name), "reads_lane_edges", False))
 
 
 def build_backbone(name: str, input: str = "map", **overrides: Any) -> nn.Module:

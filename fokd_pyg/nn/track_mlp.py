@@ -261,6 +261,8 @@ class TrackMLP(nn.Module):
     """
 
     output_distribution = "laplace"
+    #: The map variant follows the successor edges along its lane.
+    reads_lane_edges = True
     distill_taps = ("agent", "map", "fusion")
     decoder_hidden_tap = "decoder_hidden"
     #: Not a published model: it borrows the HiVT paper's weights (its own are in

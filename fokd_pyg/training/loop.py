@@ -59,7 +59,7 @@ from fokd_pyg.training.run_log import write_logs
 from fokd_pyg.training.setup import (
     build_model,
     load_dataset,
-    open_scenes,
+    scenes_for,
     seed_everything,
     with_data_timing,
 )
@@ -152,8 +152,8 @@ def _train(
     if objective_factory is None and config.init_from and ckpt is None:
         init = load_trained(config.init_from)[0]
     # both sources are opened (and an empty one refused) before any graph is built
-    train_source = open_scenes(config.data, "data")
-    val_source = open_scenes(config.val_data, "val_data") if config.val_data else None
+    train_source = scenes_for(config, config.data, "data")
+    val_source = scenes_for(config, config.val_data, "val_data") if config.val_data else None
     seed_everything(config.seed)
     train_set = load_dataset(train_source, config, config.limit, progress)
     val_set = None

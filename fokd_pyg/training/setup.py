@@ -13,7 +13,7 @@ from torch import nn
 from fokd_pyg.data.dataset import SceneGraphDataset
 from fokd_pyg.data.registry import open_source
 from fokd_pyg.data.source import FirstScenes, SceneSource
-from fokd_pyg.nn.registry import build_backbone
+from fokd_pyg.nn.registry import build_backbone, reads_lane_edges
 from fokd_pyg.training.config import TrainConfig
 from fokd_pyg.training.errors import UserError
 
@@ -24,6 +24,7 @@ __all__ = [
     "data_timing",
     "load_dataset",
     "open_scenes",
+    "scenes_for",
     "seed_everything",
     "with_data_timing",
 ]
@@ -49,16 +50,23 @@ def build_model(config: TrainConfig, input: str | None = None) -> nn.Module:
     )
 
 
-def open_scenes(spec: str, label: str = "data") -> SceneSource:
-    """The scene source of ``spec``, refused when it has no scenes.
+def open_scenes(spec: str, label: str = "data", lane_edges: bool = True) -> SceneSource:
+    """The scene source of ``spec``, refused when it has no scenes; ``lane_edges`` as in
+    :func:`~fokd_pyg.data.registry.open_source` (:func:`scenes_for` picks it for a run).
 
     Raises:
         UserError: naming ``label`` (the option that gave ``spec``) and the spec.
     """
-    source = open_source(spec)
+    source = open_source(spec, lane_edges)
     if len(source) == 0:
         raise UserError(f"{label} {spec!r} has no scenes")
     return source
+
+
+def scenes_for(config: TrainConfig, spec: str, label: str = "data") -> SceneSource:
+    """:func:`open_scenes` for a run of ``config``: with the lane -> lane relations only
+    when its backbone reads them (:func:`~fokd_pyg.nn.registry.reads_lane_edges`)."""
+    return open_scenes(spec, label, lane_edges=reads_lane_edges(config.backbone))
 
 
 def load_dataset(
@@ -71,7 +79,7 @@ def load_dataset(
     """The cached graph dataset of source ``spec`` (a spec, opened by :func:`open_scenes`,
     or a source); with ``limit``, of its first ``limit`` scenes only (only they are read,
     built and cached, :class:`~fokd_pyg.data.source.FirstScenes`)."""
-    source = open_scenes(spec, label) if isinstance(spec, str) else spec
+    source = scenes_for(config, spec, label) if isinstance(spec, str) else spec
     if limit is not None:
         source = FirstScenes(source, limit)
     graph_kwargs = {"radius": config.radius, "proxy_stride": config.proxy_stride}
@@ -101,7 +109,7 @@ def with_data_timing(config: TrainConfig, source: SceneSource | None = None) -> 
         UserError: when ``model_kwargs`` already gives a timing the data does not have,
             naming both.
     """
-    source = source if source is not None else open_scenes(config.data, "data")
+    source = source if source is not None else open_scenes(config.data, "data", lane_edges=False)
     timing = dict(zip(TIMING_KWARGS, data_timing(source), strict=True))
     kwargs = dict(config.model_kwargs)
     for key, value in timing.items():

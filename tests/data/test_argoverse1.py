@@ -135,6 +135,26 @@ def test_path_argument_and_registry(small: dict[str, np.ndarray], tmp_path: Path
         Argoverse1Mini(str(tmp_path / "nope.npz"))
 
 
+def test_registry_opens_without_the_lane_graph_rebuild_when_asked(
+    small: dict[str, np.ndarray], tmp_path: Path
+) -> None:
+    path = _write(tmp_path, small, "mini.npz")
+    full = open_source(f"av1-mini:{path}")
+    bare = open_source(f"av1-mini:{path}", lane_edges=False)
+    ranged = open_source(f"av1-mini:{path}[1:]", lane_edges=False)
+    assert full.lane_topology and not bare.lane_topology  # type: ignore[attr-defined]
+    assert not ranged.source.lane_topology  # type: ignore[attr-defined]
+    rebuilt, within = full[0].lane_edges, bare[0].lane_edges
+    assert rebuilt["left"].shape[1] + rebuilt["right"].shape[1] > 0
+    assert set(within) == {"successor", "predecessor"}  # the certain ones only
+    # within-lane successors are a subset of the rebuilt ones
+    pairs = {tuple(e) for e in rebuilt["successor"].T.tolist()}
+    assert {tuple(e) for e in within["successor"].T.tolist()} <= pairs
+    assert bare.cache_key() != full.cache_key()
+    synthetic = open_source("synthetic:scenes=2", lane_edges=False)  # its graph is kept
+    assert synthetic[0].lane_edges["left"].shape[1] > 0
+
+
 def test_cache_key_tracks_the_file(small: dict[str, np.ndarray], tmp_path: Path) -> None:
     path = _write(tmp_path, small, "mini.npz")
     key = Argoverse1Mini(str(path)).cache_key()

@@ -20,6 +20,7 @@ from fokd_pyg.nn.registry import (
     backbone_class,
     build_backbone,
     check_backbone_name,
+    reads_lane_edges,
 )
 from fokd_pyg.nn.vectornet import VectorNet
 
@@ -100,3 +101,14 @@ def test_every_built_model_goes_through_the_contract_check(
     assert seen == [(model, "always-map")] and isinstance(model, _AlwaysMap)
     with pytest.raises(BackboneContractError, match="always-map"):  # the real check
         build_backbone(fake_backbone, "map")
+
+
+def test_only_the_backbones_that_read_lane_edges_declare_it(fake_backbone: str) -> None:
+    readers = {name for name in BACKBONES if reads_lane_edges(name)}
+    assert readers == {"lanegcn", "track-mlp"}
+    _AlwaysMap.reads_lane_edges = "yes"  # type: ignore[attr-defined]
+    try:
+        with pytest.raises(BackboneContractError, match="reads_lane_edges"):
+            registry.check_backbone(_AlwaysMap(), fake_backbone)
+    finally:
+        del _AlwaysMap.reads_lane_edges  # type: ignore[attr-defined]

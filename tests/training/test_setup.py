@@ -89,3 +89,16 @@ def test_a_limit_reads_builds_and_caches_only_those_scenes(tmp_path: Path) -> No
         FirstScenes(source, 0)
     with pytest.raises(IndexError, match="out of range for 3 scenes"):
         FirstScenes(source, 3)[3]
+
+
+def test_a_run_opens_the_lane_graph_only_for_a_backbone_that_reads_it(shared_data: Path) -> None:
+    from fokd_pyg.training.setup import scenes_for
+
+    path = shared_data / "argoverse1_mini" / "val.npz"
+    if not path.is_file():
+        pytest.skip(f"{path} not found: needs Argoverse 1 mini")
+    spec = f"av1-mini:{path}[:2]"
+    hivt = scenes_for(TrainConfig(backbone="hivt-64"), spec)
+    lanegcn = scenes_for(TrainConfig(backbone="lanegcn"), spec)
+    assert "left" not in hivt[0].lane_edges
+    assert lanegcn[0].lane_edges["left"].shape[1] > 0

@@ -108,6 +108,8 @@ class LaneGCN(nn.Module):
     """
 
     output_distribution = "gaussian"
+    #: The map net's lane convolution runs over the lane -> lane edge types.
+    reads_lane_edges = True
     distill_taps = ("global",)
     decoder_hidden_tap = "decoder_hidden"
     #: The FOKD paper's LaneGCN weights: lambda_fd 10 and lambda_od 1, 0.01 and 0.001
