@@ -12,7 +12,9 @@ threads:
 * with ``--distill``: one epoch of a FOKD student with a cached teacher
   (:func:`fokd_pyg.distill.run.distill`) and one with the teacher run live on every
   batch, against a mapless epoch, all through the loop (the cached epoch reads a cache
-  built before the timed rounds).
+  built before the timed rounds); and, outside the loop, the teacher's forward pass alone
+  (eval mode, no grad) over the same batches against the bare mapless step: ``1 +`` their
+  ratio is what a live-teacher epoch costs at least, whatever the loop does.
 
 and prints scenes/s and the ratios; results go to ``benchmarks/results/loop.json``.
 
@@ -35,7 +37,7 @@ from typing import Any
 import torch
 from torch_geometric.loader import DataLoader
 
-from fokd_pyg.training import TrainConfig, load_dataset, train
+from fokd_pyg.training import TrainConfig, load_dataset, load_trained, train
 from fokd_pyg.training.objective import PredictionObjective
 from fokd_pyg.training.optim import build_optimizer
 from fokd_pyg.training.setup import build_model
@@ -66,6 +68,18 @@ def bench_epoch(config: TrainConfig, batches: list[Any]) -> float:
         optimizer.zero_grad(set_to_none=True)
         loss.backward()
         optimizer.step()
+    return time.perf_counter() - start
+
+
+def teacher_forward_epoch(teacher: Path, batches: list[Any]) -> float:
+    """Seconds of the trained teacher's forward passes alone over ``batches`` (eval mode,
+    no grad: what a live-teacher step adds to the student's step)."""
+    model, _ = load_trained(teacher)
+    model.eval()
+    start = time.perf_counter()
+    with torch.no_grad():
+        for batch in batches:
+            model(batch)
     return time.perf_counter() - start
 
 
@@ -125,7 +139,13 @@ def main() -> None:
         root = Path(tmp)
         teacher = root / "teacher"
         if args.distill:
-            times.update(mapless_loop=[], fokd_loop=[], fokd_live_loop=[])
+            times.update(
+                mapless_loop=[],
+                fokd_loop=[],
+                fokd_live_loop=[],
+                mapless_bench=[],
+                teacher_forward=[],
+            )
             loop_epoch(TrainConfig(**{**vars(teacher_cfg)}), teacher)
             distill_epoch(TrainConfig(**{**vars(mapless_cfg)}), teacher / "last.pt", root / "w")
         for i in range(args.repeats):
@@ -140,6 +160,8 @@ def main() -> None:
                 cfg = TrainConfig(**vars(mapless_cfg))
                 live = distill_epoch(cfg, teacher / "last.pt", root / f"v{i}", cached=False)
                 times["fokd_live_loop"].append(live)
+                times["mapless_bench"].append(bench_epoch(mapless_cfg, batches))
+                times["teacher_forward"].append(teacher_forward_epoch(teacher / "last.pt", batches))
     scenes = len(dataset)
     medians = {k: statistics.median(v) for k, v in times.items()}
     rate = {k: scenes / v for k, v in medians.items()}
@@ -170,9 +192,12 @@ def main() -> None:
         result["fokd_over_mapless_seconds"] = medians["fokd_loop"] / medians["mapless_loop"]
         live = medians["fokd_live_loop"] / medians["mapless_loop"]
         result["fokd_live_over_mapless_seconds"] = live
+        floor = 1 + medians["teacher_forward"] / medians["mapless_bench"]
+        result["live_floor_teacher_forward_over_mapless_step"] = floor
         print(
             f"FOKD epoch / mapless epoch: cached teacher "
-            f"{result['fokd_over_mapless_seconds']:.3f}, live teacher {live:.3f}"
+            f"{result['fokd_over_mapless_seconds']:.3f}, live teacher {live:.3f} (its floor, "
+            f"1 + teacher forward / mapless step: {floor:.3f})"
         )
     args.out.parent.mkdir(parents=True, exist_ok=True)
     tmp = args.out.with_suffix(".tmp")
