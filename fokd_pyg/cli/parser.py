@@ -7,6 +7,7 @@ import argparse
 from collections.abc import Callable
 from dataclasses import fields
 from pathlib import Path
+from typing import NoReturn
 
 from fokd_pyg.cli.commands import (
     data_stats,
@@ -21,7 +22,7 @@ from fokd_pyg.cli.commands import (
     train_command,
 )
 
-__all__ = ["build_parser"]
+__all__ = ["OneLineParser", "build_parser"]
 
 _OVERWRITE_HELP = (
     "start afresh in an --out that holds a run: deletes its last.pt, best.pt, log.jsonl "
@@ -209,9 +210,19 @@ def _add_plot(sub: argparse._SubParsersAction, common: argparse.ArgumentParser) 
     pred.set_defaults(func=plot_predictions_command)
 
 
+class OneLineParser(argparse.ArgumentParser):
+    """An ``ArgumentParser`` whose refusal of the command line is one line on stderr,
+    ``fokd train: error: argument --epochs: ... (fokd train --help lists the options)``,
+    and exit status 2, like every other user error of ``fokd`` (argparse's own prints
+    its usage block first). Subcommand parsers are built with the same class."""
+
+    def error(self, message: str) -> NoReturn:
+        self.exit(2, f"{self.prog}: error: {message} ({self.prog} --help lists the options)\n")
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The ``fokd`` argument parser (every subcommand)."""
-    parser = argparse.ArgumentParser(
+    parser = OneLineParser(
         prog="fokd",
         description="Map-to-mapless knowledge distillation for trajectory prediction.",
     )

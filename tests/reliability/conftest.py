@@ -28,12 +28,12 @@ class Result(NamedTuple):
         return self.err
 
     def usage_error(self) -> str:
-        """The error line of a flag value argparse refused (status 2, usage + one line)."""
+        """The error line of a flag value the parser refused (status 2, that one line)."""
         assert self.status == 2, self
         lines = self.err.strip().splitlines()
-        assert lines[0].startswith("usage: fokd") and "Traceback" not in self.err, self.err
-        assert ": error: argument " in lines[-1], self.err
-        return lines[-1]
+        assert len(lines) == 1 and lines[0].startswith("fokd"), self.err
+        assert ": error: argument " in lines[0] and lines[0].endswith("lists the options)")
+        return lines[0]
 
 
 Fokd = Callable[..., Result]
