@@ -63,6 +63,10 @@ class TrainConfig:
     proxy_stride: int = option(1, "every n-th track displacement is a proxy node", "positive_int")
     threads: int | None = option(None, "torch CPU threads", "positive_int")
     progress: bool = option(True, "no progress bars or per-epoch lines", "bool", flag="--quiet")
+    tensorboard: bool = option(
+        False, "also write each epoch's scalars as TensorBoard events in OUT/tensorboard "
+        "(needs the tensorboard extra)", "bool",
+    )  # fmt: skip
     shuffle: bool = option(True, "shuffle the training scenes", "bool", cli=False)
     model_kwargs: dict[str, Any] = option(
         help="backbone arguments as JSON, e.g. '{\"dropout\": 0}'", kind="json", factory=dict

@@ -63,6 +63,7 @@ from fokd_pyg.training.setup import (
     seed_everything,
     with_data_timing,
 )
+from fokd_pyg.training.tensorboard_log import EpochBoard
 from fokd_pyg.training.warm_start import warm_start
 
 __all__ = ["BEST_METRIC", "train"]
@@ -147,6 +148,8 @@ def _train(
 ) -> dict[str, Any]:
     out = Path(config.out)
     progress = config.progress and ranks.main
+    # before any data: a missing tensorboard package fails at once
+    board = EpochBoard(out / "tensorboard") if config.tensorboard and ranks.main else None
     # read before any data: a bad checkpoint fails at once (a resumed run loads its own)
     init = None
     if objective_factory is None and config.init_from and ckpt is None:
@@ -247,9 +250,13 @@ def _train(
         if ranks.main:
             state = {"objective": objective, "optimizer": optimizer, "scheduler": scheduler}
             _save(out, config, record, log, best, improved, state, states)
+            if board is not None:
+                board.add(record)
             if progress:
                 shown = {k: round(v, 4) for k, v in record.items() if isinstance(v, float)}
                 tqdm.write(f"epoch {epoch + 1}: {shown}")
+    if board is not None:
+        board.close()
     return record
 
 

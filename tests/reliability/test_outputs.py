@@ -44,3 +44,23 @@ def test_without_validation_data_there_is_no_best_checkpoint(
     assert fokd("train", "--backbone", "track-mlp", *fast, "--out", run).status == 0
     assert (run / "last.pt").exists() and (run / "log.csv").exists()
     assert not (run / "best.pt").exists()
+
+
+def test_tensorboard_scalars_are_the_logged_numbers_of_each_epoch(
+    tmp_path: Path, fast: list[str], data: str, fokd
+) -> None:
+    pytest.importorskip("tensorboard")
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    run = tmp_path / "run"
+    argv = ["train", "--backbone", "track-mlp", *fast, "--out", run, "--epochs", "2"]
+    assert fokd(*argv, "--val-data", data, "--tensorboard").status == 0
+    log = [json.loads(x) for x in (run / "log.jsonl").read_text().splitlines()]
+    events = EventAccumulator(str(run / "tensorboard"))
+    events.Reload()
+    for name in ("train/loss", "val/minFDE_6", "lr"):
+        steps = [(e.step, e.value) for e in events.Scalars(name)]
+        assert steps == [(r["epoch"], pytest.approx(r[name], rel=1e-6)) for r in log], name
+    assert not (tmp_path / "plain" / "tensorboard").exists()
+    assert fokd("train", "--backbone", "track-mlp", *fast, "--out", tmp_path / "plain").status == 0
+    assert not (tmp_path / "plain" / "tensorboard").exists()  # only when asked
