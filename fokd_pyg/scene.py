@@ -173,20 +173,23 @@ class Scene:
         where = (
             f"from the scene origin (agent {ref} at step {cur}); the bound is {MAX_EXTENT_M:g} m"
         )
-        dist = np.linalg.norm(self.positions.astype(np.float64) - origin, axis=-1)
+        dist = _distance(self.positions, origin)
         far = self.valid & (dist > MAX_EXTENT_M)
         if far.any():
             a, t = np.argwhere(far)[0]
-            raise self.error("positions", f"agent {a} at step {t} lies {dist[a, t]:.0f} m {where}")
+            lies = _metres(dist[a, t])
+            raise self.error("positions", f"agent {a} at step {t} lies {lies} m {where}")
         start = self.lane_start.astype(np.float64)
-        for name, points in (("lane_start", start), ("lane_vector", start + self.lane_vector)):
+        with np.errstate(over="ignore"):  # a sum beyond float64 is inf, still refused
+            end = start + self.lane_vector
+        for name, points in (("lane_start", start), ("lane_vector", end)):
             if not points.size:
                 continue
-            dist = np.linalg.norm(points - origin, axis=-1)
+            dist = _distance(points, origin)
             if (dist > MAX_EXTENT_M).any():
                 row = int(np.argmax(dist > MAX_EXTENT_M))
                 what = "starts" if name == "lane_start" else "ends"
-                raise self.error(name, f"segment {row} {what} {dist[row]:.0f} m {where}")
+                raise self.error(name, f"segment {row} {what} {_metres(dist[row])} m {where}")
 
     def _validate_agents(self) -> None:
         pos, valid = self.positions, self.valid
@@ -289,6 +292,23 @@ class Scene:
                 raise self.error(
                     f"lane_edges[{name}]", f"segment index out of range for {num_lanes} segments"
                 )
+
+
+def _distance(points: np.ndarray, origin: np.ndarray) -> np.ndarray:
+    """Euclidean distance [m] of ``points`` ``[..., 2]`` from ``origin`` in float64,
+    without squaring (``np.hypot``): a coordinate of 1e300 gives 1e300, not an overflow
+    to inf; only a distance beyond float64's range is inf."""
+    with np.errstate(over="ignore"):
+        diff = points.astype(np.float64) - origin
+        return np.hypot(diff[..., 0], diff[..., 1])
+
+
+def _metres(distance: float) -> str:
+    """A distance for a message: whole metres up to a million, then 3 significant
+    digits (``1e+300``)."""
+    if not np.isfinite(distance):
+        return f"more than {np.finfo(np.float64).max:.3g}"
+    return f"{distance:.0f}" if distance < 1e6 else f"{distance:.3g}"
 
 
 def _shape(value: object) -> str:

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import warnings
+
 import numpy as np
 import pytest
 from hypothesis import given, settings
@@ -208,3 +210,13 @@ def test_coordinates_beyond_the_extent_bound_are_rejected_naming_the_field() -> 
     scene.av = 1
     scene.positions[1] += 2 * MAX_EXTENT_M
     assert "(agent 1 at step 19)" in str(_expect(scene, "positions"))
+
+
+def test_a_distance_beyond_float64_is_refused_without_an_overflow_warning() -> None:
+    scene = make_scene()
+    scene.positions = scene.positions.astype(np.float64) + [-1.5e308, 0.0]  # all near x=-1.5e308
+    scene.positions[2, 40] = [1.5e308, 0.0]  # 3e308 m from the origin, beyond float64's range
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        message = str(_expect(scene, "positions"))
+    assert "agent 2 at step 40 lies more than 1.8e+308 m" in message

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import json
 import os
+import re
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -186,6 +188,19 @@ def test_non_finite_position(tmp_path: Path, value: str) -> None:
     tracks = _tracks()
     tracks[AV_ID][1][12] = (float(value), 1432.5)
     _raises(_write_csv(tmp_path / "15.csv", tracks), "positions", "agent 1, step 12")
+
+
+@pytest.mark.parametrize(("value", "shown"), [(1e300, "1e+300"), (3e38, "3e+38")])
+def test_a_huge_position_is_refused_with_its_distance_and_no_overflow_warning(
+    tmp_path: Path, value: float, shown: str
+) -> None:
+    tracks = _tracks()
+    tracks[OTHER_ID][1][12] = (value, 1440.0)
+    path = _write_csv(tmp_path / "19.csv", tracks)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # numpy's overflow RuntimeWarning included
+        err = _raises(path, "positions", re.escape(f"agent 2 at step 12 lies {shown} m from the"))
+    assert "the bound is 10000 m" in str(err)
 
 
 def test_empty_scene(tmp_path: Path) -> None:

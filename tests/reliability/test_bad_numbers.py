@@ -4,9 +4,11 @@ from __future__ import annotations
 
 import hashlib
 import json
+import warnings
 from collections.abc import Callable
 from pathlib import Path
 
+import numpy as np
 import pytest
 import torch
 
@@ -70,6 +72,28 @@ def test_a_coordinate_beyond_10_km_of_the_origin_is_refused_naming_field_and_sce
     argv = ["train", "--backbone", "track-mlp", "--data", spec, *cache, "--out", tmp_path / "r"]
     line = fokd(*argv).error()
     assert "scene 'r1'" in line and f"field '{where}'" in line and "0001.npz" in line
+
+
+@pytest.mark.parametrize("where", ["positions", "lane_start"])
+def test_a_float32_coordinate_of_3e38_is_refused_with_its_distance_and_no_warning(
+    tmp_path: Path, scene_folder: Callable[..., str], where: str
+) -> None:
+    spec = scene_folder(tmp_path / "far", 3, agents=3)
+    path = sorted((tmp_path / "far").glob("*.npz"))[1]
+    scene = load_scene(path)
+    if where == "positions":
+        scene.positions[2, 5] = [3e38, 0]
+    else:
+        scene.lane_start[4] = [0, -3e38]
+    assert getattr(scene, where).dtype == np.float32
+    save_scene(path, scene)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # numpy's overflow RuntimeWarning included
+        with pytest.raises(SceneError) as info:
+            open_source(spec)[1]
+    message = str(info.value)
+    assert "scene 'r1'" in message and f"field '{where}'" in message and "0001.npz" in message
+    assert " 3e+38 m from the scene origin" in message
 
 
 def test_a_scene_just_inside_the_bound_passes(
