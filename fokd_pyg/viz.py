@@ -17,7 +17,14 @@ from fokd_pyg.files import atomic_write
 from fokd_pyg.graph import scene_frame
 from fokd_pyg.scene import AgentType, Scene
 
-__all__ = ["HEATMAP_LABEL", "focal_errors", "plot_predictions", "plot_scene", "save_figure"]
+__all__ = [
+    "HEATMAP_LABEL",
+    "check_plot_output",
+    "focal_errors",
+    "plot_predictions",
+    "plot_scene",
+    "save_figure",
+]
 
 #: Label (and gid) of the goal heat-map layer of a prediction panel.
 HEATMAP_LABEL = "goal heat map"
@@ -168,11 +175,22 @@ def _legend_handles(
     return handles
 
 
-def save_figure(fig: Any, out: str | os.PathLike[str]) -> Path:
-    """Save ``fig`` to ``out`` atomically (temp file in the same folder, then rename)."""
+def check_plot_output(out: str | os.PathLike[str]) -> Path:
+    """``out`` as a path if an image may be written there; a ``ValueError`` naming it
+    when it is a folder. Cheap, so that a command checks it before any work."""
     out = Path(out)
     if out.is_dir():
         raise ValueError(f"plot output {out} is a folder; give a file name such as {out}/plot.png")
+    return out
+
+
+def save_figure(fig: Any, out: str | os.PathLike[str]) -> Path:
+    """Save ``fig`` to ``out`` atomically (temp file in the same folder, then rename)."""
+    try:
+        out = check_plot_output(out)
+    except ValueError:
+        _pyplot().close(fig)
+        raise
     kind = out.suffix.lstrip(".").lower() or "png"
     try:
         with atomic_write(out) as f:

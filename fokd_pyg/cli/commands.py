@@ -116,8 +116,9 @@ def plot_predictions_command(args: argparse.Namespace) -> int:
     from fokd_pyg.nn.densetnt.heatmap import focal_goal_heatmap
     from fokd_pyg.predict import focal_prediction, run_name
     from fokd_pyg.training import load_trained
-    from fokd_pyg.viz import plot_predictions
+    from fokd_pyg.viz import check_plot_output, plot_predictions
 
+    check_plot_output(args.out)  # before any checkpoint is read or prediction made
     scene = _scene_of(args.source, args.index)
     predictions, heatmaps = {}, {}
     for ckpt in args.ckpt:

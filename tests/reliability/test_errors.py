@@ -6,12 +6,15 @@ from __future__ import annotations
 import errno
 import json
 import os
+from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 import pytest
 import torch
 
 import fokd_pyg.files
+import fokd_pyg.training.checkpoint
 import fokd_pyg.training.loop as loop
 from fokd_pyg.cli import main
 
@@ -64,6 +67,60 @@ def test_a_full_disk_names_the_file_and_keeps_the_last_checkpoint(
     )
     assert torch.load(run / "last.pt")["epoch"] == 0
     assert not list(run.glob(".*.tmp"))
+
+
+_ZIP_WRITER_FAILURE = "[enforce fail at inline_container.cc:672] . unexpected pos 123 vs 456"
+
+
+def test_a_failure_inside_torch_save_names_the_file_and_keeps_the_last_checkpoint(
+    tmp_path: Path, fast: list[str], fokd: Callable[..., Any], monkeypatch: pytest.MonkeyPatch
+) -> None:
+    run = tmp_path / "run"
+    real = torch.save
+
+    def zip_writer_fails_at_epoch_2(obj: Any, f: Any, *args: Any, **kwargs: Any) -> None:
+        if isinstance(obj, dict) and "optimizer" in obj and obj["epoch"] == 1:  # last.pt
+            f.write(b"PK\x03\x04 half a zip")  # a disk fills up mid-write
+            raise RuntimeError(_ZIP_WRITER_FAILURE)
+        real(obj, f, *args, **kwargs)
+
+    monkeypatch.setattr(fokd_pyg.training.checkpoint.torch, "save", zip_writer_fails_at_epoch_2)
+    result = fokd("train", "--backbone", "track-mlp", *fast, "--out", run, "--epochs", "2")
+    assert result.status == 1 and result.err.count("\n") == 1, result.err
+    assert result.err == f"fokd: error: cannot write {run / 'last.pt'}: {_ZIP_WRITER_FAILURE}\n"
+    assert torch.load(run / "last.pt")["epoch"] == 0
+    assert not list(run.glob(".*.tmp"))
+
+
+def _folder(tmp_path: Path) -> Path:
+    folder = tmp_path / "plots"
+    folder.mkdir()
+    return folder
+
+
+def _folder_error(folder: Path) -> str:
+    return (
+        f"fokd: error: plot output {folder} is a folder; give a file name such as "
+        f"{folder}/plot.png\n"
+    )
+
+
+def test_plot_scene_into_a_folder_is_one_line_naming_it(
+    tmp_path: Path, data: str, fokd: Callable[..., Any]
+) -> None:
+    folder = _folder(tmp_path)
+    assert fokd("plot", "scene", data, "--out", folder).error() == _folder_error(folder)
+    assert not list(folder.iterdir())
+
+
+def test_plot_predictions_into_a_folder_is_refused_before_any_checkpoint_is_read(
+    tmp_path: Path, data: str, fokd: Callable[..., Any]
+) -> None:
+    folder = _folder(tmp_path)
+    missing = tmp_path / "no-run" / "last.pt"  # reading it would fail with another error
+    argv = ["plot", "predictions", data, "--ckpt", missing, "--out", folder]
+    assert fokd(*argv).error() == _folder_error(folder)
+    assert not list(folder.iterdir())
 
 
 def test_an_unwritable_out_names_the_file(tmp_path: Path, fast: list[str], fokd) -> None:
