@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+import os
 from pathlib import Path
 
 import numpy as np
@@ -51,6 +53,19 @@ def test_write_scenes_and_folder_source(tmp_path: Path) -> None:
     assert SceneFiles(tmp_path / "out").cache_key() != key
     with pytest.raises(FileNotFoundError, match="no \\*.npz"):
         SceneFiles(tmp_path)
+
+
+def test_cache_key_changes_with_a_same_size_edit_under_the_old_times(tmp_path: Path) -> None:
+    paths = write_scenes(SyntheticTown(scenes=3, seed=2), tmp_path / "out", progress=False)
+    path = paths[1]
+    os.utime(path, ns=(5, 5))
+    key = SceneFiles(tmp_path / "out").cache_key()
+    size = path.stat().st_size
+    scene = load_scene(path)
+    save_scene(path, dataclasses.replace(scene, scene_id=scene.scene_id[:-1] + "9"))
+    os.utime(path, ns=(5, 5))  # same size, new bytes, old times
+    assert path.stat().st_size == size and load_scene(path).scene_id.endswith("9")
+    assert SceneFiles(tmp_path / "out").cache_key()["files"] != key["files"]
 
 
 def test_scored_agents_round_trip_and_reach_the_graph(tmp_path: Path) -> None:

@@ -3,7 +3,9 @@ accepted silently are refused with one clear error."""
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 import pytest
 import torch
@@ -108,6 +110,16 @@ def test_distill_takes_backbone_modes_and_data_from_the_teacher(
     assert saved["model_kwargs"] == {"embed_dim": 8, **timing} and saved["input"] == "mapless"
 
 
+def test_distill_with_a_map_teacher_on_a_source_without_lanes_is_refused_before_any_work(
+    tmp_path: Path, teacher: Path, fokd: Callable[..., Any]
+) -> None:
+    spec = f"av1-csv:{tmp_path / 'csv'}"
+    argv = ["distill", "--teacher", teacher, "--data", spec, "--out", tmp_path / "s", "--quiet"]
+    err = fokd(*argv, "--cache-dir", tmp_path / "untouched").error()
+    assert f"data '{spec}': av1-csv scenes have no lane nodes, which a map model reads" in err
+    assert not (tmp_path / "untouched").exists() and not (tmp_path / "s").exists()
+
+
 @pytest.mark.parametrize(
     ("flags", "message"),
     [
@@ -132,6 +144,14 @@ def test_eval_on_no_scenes_is_an_error_not_a_table_of_nan(
     err = fokd(*argv, "--cache-dir", tmp_path / "untouched").error()
     assert "--data 'synthetic:scenes=0' has no scenes" in err
     assert not (tmp_path / "untouched").exists()
+
+
+def test_training_on_no_scenes_is_refused_and_leaves_no_run_folder(
+    tmp_path: Path, fokd: Callable[..., Any]
+) -> None:
+    err = fokd(*_train(tmp_path, "synthetic:scenes=0")).error()
+    assert "data 'synthetic:scenes=0' has no scenes" in err
+    assert not (tmp_path / "run").exists() and not (tmp_path / "untouched").exists()
 
 
 def test_eval_of_a_map_model_on_a_source_without_lanes_is_refused(

@@ -122,6 +122,7 @@ def test_the_waiting_mode_trains_once_the_holder_is_done(tmp_path: Path, data: s
         (["--batch-size", "2"], "batch_size (saved 4, now 2)"),
         (["--seed", "3"], "seed (saved 0, now 3)"),
         (["--model-kwargs", '{"embed_dim": 16}'], "model_kwargs"),
+        (["--data", "synthetic:scenes=6"], "data (saved 'scenes:"),
     ],
 )
 def test_a_resume_of_another_run_is_refused_naming_the_fields(
@@ -135,6 +136,8 @@ def test_a_resume_of_another_run_is_refused_naming_the_fields(
     assert "is another run" in err and field in err
     if flags[0] == "--lr":  # the saved value is the backbone's recipe's
         assert f"lr (saved {backbone_class('track-mlp').recipes['default'].lr}," in err
+    if flags[0] == "--data":  # the later --data is the one in effect
+        assert "now 'synthetic:scenes=6')" in err
     assert _sha(run / "last.pt") == before
 
 
