@@ -41,3 +41,21 @@ def test_a_shipped_file_reproduces_its_card(name: str, shared_data: Path, tmp_pa
     # equal to the card's printed digits and far beyond (float sums may change in their last
     # bits with the number of threads)
     assert evaluate(model, loader) == pytest.approx(entry["metrics"], rel=0, abs=1e-6)
+
+
+@pytest.mark.parametrize("name", sorted(n for n in ENTRIES if n.endswith("_teacher")))
+def test_a_shipped_teacher_distils_a_student(name: str, shared_data: Path, tmp_path: Path) -> None:
+    import torch
+
+    from fokd_pyg.cli import main
+    from fokd_pyg.files import file_digest
+
+    teacher = WEIGHTS.parent / ENTRIES[name]["file"]
+    out = tmp_path / "student"
+    argv = ["distill", "--teacher", str(teacher), "--data", "av1-mini:val", "--limit", "8",
+            "--epochs", "1", "--batch-size", "4", "--cache-teacher", "--quiet",
+            "--cache-dir", str(tmp_path / "cache"), "--out", str(out)]  # fmt: skip
+    assert main(argv) == 0
+    saved = torch.load(out / "last.pt")["config"]
+    assert saved["backbone"] == ENTRIES[name]["config"]["backbone"] and saved["input"] == "mapless"
+    assert saved["distill"]["teacher_sha1"] == file_digest(teacher)
