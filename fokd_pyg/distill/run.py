@@ -121,8 +121,7 @@ class DistillObjective(nn.Module):
         super().__init__()
         self.distiller = distiller
         self._cache = cache  # {"path": Path, "key": dict} when the teacher is cached
-        self.cached = False
-        self._teacher_cache: TeacherCache | None = None  # once prepare_dataset built it
+        self.teacher_cache: TeacherCache | None = None  # once prepare_dataset built it
 
     @property
     def predictor(self) -> nn.Module:
@@ -143,15 +142,14 @@ class DistillObjective(nn.Module):
             cache = build_teacher_cache(*args, self._cache["key"], device=device, progress=progress)
             if dist.is_initialized():
                 dist.barrier()
-        self.cached = True
-        self._teacher_cache = cache
+        self.teacher_cache = cache
         return TeacherAnnotated(dataset, cache, attach_rows=False)
 
     def forward(self, batch: HeteroData, epoch: int = 0) -> dict[str, Tensor]:
         teacher = None
-        if self.cached:
+        if self.teacher_cache is not None:
             taps = self.distiller.feature_taps
-            teacher = teacher_outputs_from_batch(batch, taps, self._teacher_cache)
+            teacher = teacher_outputs_from_batch(batch, taps, self.teacher_cache)
         return self.distiller(batch, epoch, teacher_outputs=teacher)
 
 
