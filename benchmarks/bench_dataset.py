@@ -54,31 +54,13 @@ from torch_geometric.loader import DataLoader
 from fokd_pyg.data.dataset import SceneGraphDataset
 from fokd_pyg.data.registry import open_source
 from fokd_pyg.data.shard_codec import encode_shard
-from fokd_pyg.data.source import SceneSource
+from fokd_pyg.data.source import FirstScenes, SceneSource, validates_scenes
 from fokd_pyg.graph import build_graph
 from fokd_pyg.nn.registry import reads_lane_edges
-from fokd_pyg.scene import Scene
 from fokd_pyg.training import TrainConfig, load_dataset
 
 RESULTS = Path(__file__).resolve().parent / "results" / "dataset.json"
 REPO = Path(__file__).resolve().parent.parent
-
-
-class Prefix:
-    """The first ``size`` scenes of a source, as a source of its own."""
-
-    def __init__(self, source: SceneSource, size: int) -> None:
-        self.source, self.size = source, min(size, len(source))
-        self.name = f"{source.name}-first{self.size}"
-
-    def __len__(self) -> int:
-        return self.size
-
-    def __getitem__(self, index: int) -> Scene:
-        return self.source[index]
-
-    def cache_key(self) -> dict[str, Any]:
-        return {"prefix": self.size, "of": self.source.cache_key()}
 
 
 def rss_mb() -> float:
@@ -123,7 +105,8 @@ def stage_split(source: SceneSource, count: int) -> dict[str, float]:
     """In-process milliseconds per scene of each build stage on the first ``count`` scenes."""
     indices = range(min(count, len(source)))
     scenes, read_s = timed(lambda: [source[i] for i in indices])
-    graphs, graph_s = timed(lambda: [build_graph(scene) for scene in scenes])
+    validate = not validates_scenes(source)  # as the builder: checked once
+    graphs, graph_s = timed(lambda: [build_graph(s, validate=validate) for s in scenes])
     _, encode_s = timed(lambda: torch.save(encode_shard(graphs), io.BytesIO()))
     n = len(scenes)
     return {
@@ -148,7 +131,7 @@ def bench_builds(args: argparse.Namespace) -> dict[str, Any]:
     result["load_average_at_start"] = load()
     result["stages_in_process"] = stage_split(source, args.shard_size)
     with tempfile.TemporaryDirectory(prefix="fokd-bench-dataset-") as root:
-        warm = Prefix(source, args.shard_size)  # one shard: starts the forkserver
+        warm = FirstScenes(source, args.shard_size)  # one shard: starts the forkserver
         _, result["pool_first_start_s"] = timed(
             lambda: SceneGraphDataset(warm, Path(root) / "warm", workers=1, progress=False)
         )

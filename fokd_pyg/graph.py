@@ -36,6 +36,7 @@ positions reach only ``y``.
 from __future__ import annotations
 
 import copy
+from collections import defaultdict
 from typing import Any
 
 import numpy as np
@@ -58,6 +59,19 @@ class SceneGraph(HeteroData):
         if key in ("focal_index", "agent_index") and store is not None:
             return self["agent"].num_nodes
         return super().__inc__(key, value, store, *args, **kwargs)
+
+
+def _store(data: SceneGraph, key: str | tuple[str, str, str]) -> Any:
+    """``data[key]`` with PyG's attribute-kind cache created up front.
+
+    A PyG storage looks that cache up on every assignment and, until its first query
+    creates it, misses it through a raised and caught ``AttributeError``: most of what
+    setting an attribute costs. This creates the same empty cache PyG would.
+    """
+    store = data[key]
+    if "_cached_attr" not in store.__dict__:
+        store._cached_attr = defaultdict(set)
+    return store
 
 
 def scene_frame(scene: Scene) -> tuple[np.ndarray, float]:
@@ -93,10 +107,15 @@ def _radius_edges(
     agents = np.flatnonzero(agent_ok)
     if node_pos.shape[0] == 0 or agents.size == 0:
         return np.zeros((2, 0), np.int64)
-    diff = node_pos[:, None, :] - agent_pos[None, agents, :]
-    close = np.einsum("lai,lai->la", diff, diff) < radius * radius
-    src, dst = np.nonzero(close)
-    return np.stack([src, agents[dst]]).astype(np.int64)
+    # Per-axis differences [num_nodes, A]: several times faster than an einsum over a
+    # [num_nodes, A, 2] difference array.
+    at = agent_pos[agents]
+    dx = node_pos[:, 0, None] - at[None, :, 0]
+    dy = node_pos[:, 1, None] - at[None, :, 1]
+    src, dst = np.nonzero(dx * dx + dy * dy < radius * radius)
+    edges = np.empty((2, src.size), np.int64)
+    edges[0], edges[1] = src, agents[dst]
+    return edges
 
 
 def build_graph(
@@ -137,8 +156,8 @@ def build_graph(
 
     data = SceneGraph()
     data.scene_id = str(scene.scene_id)
-    data.origin = torch.tensor(origin, dtype=torch.float32).view(1, 2)
-    data.theta = torch.tensor([theta], dtype=torch.float32)
+    data.origin = torch.from_numpy(origin.astype(np.float32).reshape(1, 2))
+    data.theta = torch.from_numpy(np.array([theta], np.float32))
     _agent_nodes(data, scene, keep, pos, valid)
 
     agent_cur = pos[:, cur]
@@ -146,7 +165,8 @@ def build_graph(
     if with_lanes:
         _lane_nodes(data, scene, origin, cos, sin, agent_cur, agent_ok, radius, prune_lanes)
     if with_proxies:
-        _proxy_nodes(data, pos, valid, t_obs, proxy_stride, agent_cur, agent_ok, radius)
+        agent_type = scene.agent_type[keep].astype(np.int64)
+        _proxy_nodes(data, pos, valid, agent_type, t_obs, proxy_stride, agent_cur, agent_ok, radius)
     return data
 
 
@@ -181,7 +201,7 @@ def _agent_nodes(
     y[padding[:, t_obs:]] = 0.0
 
     focal = int(np.searchsorted(keep, scene.focal))
-    agent = data["agent"]
+    agent = _store(data, "agent")
     agent.num_nodes = n
     agent.x = torch.from_numpy(x)
     agent.pos = torch.from_numpy(np.ascontiguousarray(pos[:, :t_obs]))
@@ -228,7 +248,7 @@ def _lane_nodes(
     else:
         index = np.arange(num)
         remap = index
-    lane = data["lane"]
+    lane = _store(data, "lane")
     lane.num_nodes = int(index.size)
     lane.position = torch.from_numpy(start[index])
     lane.vector = torch.from_numpy(vec[index])
@@ -236,20 +256,26 @@ def _lane_nodes(
     lane.turn_direction = torch.from_numpy(scene.turn_direction[index].astype(np.int64))
     lane.traffic_control = torch.from_numpy(scene.traffic_control[index].astype(np.int64))
     lane.lane_id = torch.from_numpy(scene.lane_id[index].astype(np.int64))
-    data["lane", "to", "agent"].edge_index = torch.from_numpy(edges)
+    _store(data, ("lane", "to", "agent")).edge_index = torch.from_numpy(edges)
     # Every relation is present (empty when the source lacks it): PyG's collation would
     # silently drop an edge type that some graphs of a batch lack.
     for rel in LANE_EDGE_TYPES:
-        rel_edges = scene.lane_edges.get(rel, np.zeros((2, 0), np.int64))
+        rel_edges = scene.lane_edges.get(rel)
+        if rel_edges is None or rel_edges.size == 0:
+            _store(data, ("lane", rel, "lane")).edge_index = torch.zeros((2, 0), dtype=torch.long)
+            continue
         mapped = remap[rel_edges]
         mapped = mapped[:, (mapped >= 0).all(axis=0)]
-        data["lane", rel, "lane"].edge_index = torch.from_numpy(np.ascontiguousarray(mapped))
+        _store(data, ("lane", rel, "lane")).edge_index = torch.from_numpy(
+            np.ascontiguousarray(mapped)
+        )
 
 
 def _proxy_nodes(
     data: SceneGraph,
     pos: np.ndarray,
     valid: np.ndarray,
+    agent_type: np.ndarray,
     t_obs: int,
     stride: int,
     agent_cur: np.ndarray,
@@ -266,14 +292,14 @@ def _proxy_nodes(
     vec = pos[agent_idx, end_step] - start
     edges = _radius_edges(start, agent_cur, agent_ok, radius)
     edges = edges[:, agent_idx[edges[0]] != edges[1]]
-    proxy = data["proxy"]
+    proxy = _store(data, "proxy")
     proxy.num_nodes = int(agent_idx.size)
     proxy.position = torch.from_numpy(np.ascontiguousarray(start, dtype=np.float32))
     proxy.vector = torch.from_numpy(np.ascontiguousarray(vec, dtype=np.float32))
     proxy.agent_index = torch.from_numpy(agent_idx.astype(np.int64))
     proxy.time_step = torch.from_numpy(end_step.astype(np.int64))
-    proxy.agent_type = data["agent"].type[torch.from_numpy(agent_idx.astype(np.int64))]
-    data["proxy", "to", "agent"].edge_index = torch.from_numpy(edges)
+    proxy.agent_type = torch.from_numpy(agent_type[agent_idx])
+    _store(data, ("proxy", "to", "agent")).edge_index = torch.from_numpy(edges)
 
 
 def mapless(data: HeteroData) -> HeteroData:

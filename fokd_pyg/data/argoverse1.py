@@ -109,6 +109,8 @@ class Argoverse1Mini:
     are not pickled with the source, so worker processes reload the file themselves.
     """
 
+    validates_scenes = True  # scenes come back validated (see SceneSource)
+
     def __init__(
         self, split_or_path: str, within_lane_edges: bool = True, lane_topology: bool = True
     ) -> None:

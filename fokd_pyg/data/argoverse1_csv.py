@@ -177,6 +177,8 @@ class Argoverse1CSV:
         tolerance: accepted deviation of the step length from 0.1 s [s].
     """
 
+    validates_scenes = True  # scenes come back validated (see SceneSource)
+
     def __init__(self, root: str | os.PathLike[str], tolerance: float = 0.02) -> None:
         root_path = Path(root)
         if root_path.is_file():

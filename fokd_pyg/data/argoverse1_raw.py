@@ -149,6 +149,8 @@ class Argoverse1:
     the source.
     """
 
+    validates_scenes = True  # scenes come back validated (see SceneSource)
+
     def __init__(
         self,
         root: str | os.PathLike[str],

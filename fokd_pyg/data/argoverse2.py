@@ -265,6 +265,8 @@ class Argoverse2:
             loaders; both give equal scenes, so the cache key does not depend on it).
     """
 
+    validates_scenes = True  # scenes come back validated (see SceneSource)
+
     def __init__(
         self, root: str | os.PathLike[str], turn_threshold_deg: float = 30.0, reader: str = "direct"
     ) -> None:

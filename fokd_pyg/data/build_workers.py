@@ -27,7 +27,7 @@ from typing import Any
 import torch
 
 from fokd_pyg.data.shard_codec import encode_shard
-from fokd_pyg.data.source import SceneSource
+from fokd_pyg.data.source import SceneSource, validates_scenes
 from fokd_pyg.files import atomic_write
 from fokd_pyg.graph import build_graph
 from fokd_pyg.scene import SceneError
@@ -135,6 +135,8 @@ def build_shard(
 ) -> dict[str, Any]:
     """Build graphs ``shard['start']:+count``, write the shard file, return its manifest entry."""
     graphs = []
+    # Validated once: by the source when it says so, else by build_graph.
+    graph_kwargs = {"validate": not validates_scenes(source), **graph_kwargs}
     for index in range(shard["start"], shard["start"] + shard["count"]):
         scene = None
         try:

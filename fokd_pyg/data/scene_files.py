@@ -78,6 +78,8 @@ def load_scene(path: str | os.PathLike[str]) -> Scene:
 class SceneFiles:
     """A folder of ``*.npz`` scene files, sorted by name, as a scene source."""
 
+    validates_scenes = True  # scenes come back validated (see SceneSource)
+
     def __init__(self, root: str | os.PathLike[str]) -> None:
         self.root = Path(root)
         if not self.root.is_dir():

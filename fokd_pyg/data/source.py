@@ -8,7 +8,7 @@ from typing import Any, Protocol, runtime_checkable
 
 from fokd_pyg.scene import Scene
 
-__all__ = ["FirstScenes", "SceneRange", "SceneSource", "data_root"]
+__all__ = ["FirstScenes", "SceneRange", "SceneSource", "data_root", "validates_scenes"]
 
 
 @runtime_checkable
@@ -18,6 +18,11 @@ class SceneSource(Protocol):
     ``cache_key()`` returns a JSON-serialisable description (source kind, parameters,
     input-file fingerprints) that changes whenever the scenes could change; the cached
     dataset hashes it together with the graph parameters and a schema version.
+
+    A source whose ``__getitem__`` returns scenes already checked by
+    :meth:`~fokd_pyg.scene.Scene.validate` may say so with a ``validates_scenes = True``
+    attribute (every built-in source does): the dataset builder then skips checking them
+    a second time. Without it every scene is validated before its graph is built.
     """
 
     name: str
@@ -37,6 +42,12 @@ def data_root() -> Path | None:
     if env and Path(env).is_dir():
         return Path(env)
     return None
+
+
+def validates_scenes(source: SceneSource) -> bool:
+    """Whether ``source`` returns validated scenes (its ``validates_scenes`` attribute;
+    False when it has none)."""
+    return bool(getattr(source, "validates_scenes", False))
 
 
 class FirstScenes:
@@ -61,6 +72,10 @@ class FirstScenes:
         if not -self.count <= index < self.count:
             raise IndexError(f"scene {index} out of range for {self.count} scenes")
         return self.source[index % self.count]
+
+    @property
+    def validates_scenes(self) -> bool:
+        return validates_scenes(self.source)
 
     def cache_key(self) -> dict[str, Any]:
         return {**self.source.cache_key(), "first": self.count}
@@ -102,6 +117,10 @@ class SceneRange:
         if not -count <= index < count:
             raise IndexError(f"scene {index} out of range for {count} scenes")
         return self.source[self.start + index % count]
+
+    @property
+    def validates_scenes(self) -> bool:
+        return validates_scenes(self.source)
 
     def cache_key(self) -> dict[str, Any]:
         return {**self.source.cache_key(), "range": [self.start, self.stop]}

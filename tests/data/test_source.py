@@ -9,7 +9,7 @@ from typing import Any
 import pytest
 
 from fokd_pyg.data.registry import open_source
-from fokd_pyg.data.source import FirstScenes, SceneRange, SceneSource, data_root
+from fokd_pyg.data.source import FirstScenes, SceneRange, SceneSource, data_root, validates_scenes
 
 
 def test_data_root_is_fokd_data_when_it_is_a_folder(
@@ -91,3 +91,12 @@ def test_scene_range_is_a_python_slice_of_its_source() -> None:
         SceneRange(inner, 5, 2)
     with pytest.raises(ValueError, match=r"scenes \[6:\] of listed"):
         SceneRange(inner, 6, None)
+
+
+def test_wrapped_sources_say_whether_their_source_validates_scenes() -> None:
+    town = open_source("synthetic:scenes=3")
+    assert validates_scenes(town) and not validates_scenes(_Listed([1]))
+    for wrapped in (FirstScenes(town, 2), SceneRange(town, 1, None)):
+        assert validates_scenes(wrapped)
+    assert not validates_scenes(FirstScenes(_Listed([1, 2]), 1))
+    assert not validates_scenes(SceneRange(_Listed([1, 2]), 0, 1))

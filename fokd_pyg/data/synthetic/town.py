@@ -58,6 +58,7 @@ class SyntheticTown:
     """
 
     name = "synthetic"
+    validates_scenes = True  # scenes come back validated (see SceneSource)
 
     def __init__(
         self,
