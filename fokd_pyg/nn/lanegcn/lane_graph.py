@@ -187,8 +187,17 @@ def dilated_relations(edge_index: Tensor, num_nodes: int, num_scales: int) -> li
     return out
 
 
-def lane_relations(data: HeteroData, num_scales: int) -> tuple[Tensor, Tensor]:
+def lane_relations(
+    data: HeteroData, num_scales: int, lateral: bool = True
+) -> tuple[Tensor, Tensor]:
     """LaneGCN's relations over the ``lane`` nodes of ``data``, for ``RGCNConv``.
+
+    Args:
+        data: A scene graph or a batch of them.
+        num_scales: Dilations of the ``pre`` / ``suc`` relations.
+        lateral: Read the ``left`` / ``right`` edges; False leaves those two relations
+            empty (the ablation of the lateral edges: the weights stay, no message uses
+            them).
 
     Returns:
         ``edge_index [2, E]`` (source, aggregating node) and ``edge_type [E]`` (index into
@@ -200,7 +209,8 @@ def lane_relations(data: HeteroData, num_scales: int) -> tuple[Tensor, Tensor]:
         index += [pairs, pairs.flip(0)]
         types += [2 * k, 2 * k + 1]
     for r, relation in enumerate(("left", "right")):
-        index.append(_coalesce(_edges(data, relation), num).flip(0))
+        pairs = _coalesce(_edges(data, relation), num).flip(0)
+        index.append(pairs if lateral else pairs[:, :0])
         types.append(2 * num_scales + r)
     edge_type = torch.cat(
         [

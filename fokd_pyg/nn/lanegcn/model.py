@@ -105,6 +105,9 @@ class LaneGCN(nn.Module):
         map2actor_dist: M2A radius (m).
         actor2actor_dist: A2A radius (m).
         min_scale: Smallest standard deviation.
+        lateral_edges: The lane convolution reads the ``left`` / ``right`` lane edges
+            (LaneGCN); False leaves those relations empty, the same parameters, to
+            measure what the lateral edges are worth.
     """
 
     output_distribution = "gaussian"
@@ -141,6 +144,7 @@ class LaneGCN(nn.Module):
         map2actor_dist: float = 6.0,
         actor2actor_dist: float = 100.0,
         min_scale: float = 1e-3,
+        lateral_edges: bool = True,
     ) -> None:
         super().__init__()
         self.input = check_input(input, "LaneGCN")
@@ -150,6 +154,7 @@ class LaneGCN(nn.Module):
         self.actor2map_dist, self.map2actor_dist = float(actor2map_dist), float(map2actor_dist)
         self.actor2actor_dist = float(actor2actor_dist)
         self.min_scale = min_scale
+        self.lateral_edges = bool(lateral_edges)
         self.actor_net = ActorNet(embed_dim)
         self.map_net: MapNet | None = None
         self.a2m: A2M | None = None
@@ -197,7 +202,7 @@ class LaneGCN(nn.Module):
         assert self.m2m is not None and self.m2a is not None
         check_lane_edges(data)
         lanes = lane_nodes(data)
-        edge_index, edge_type = lane_relations(data, self.num_scales)
+        edge_index, edge_type = lane_relations(data, self.num_scales, self.lateral_edges)
         relations = relation_edges(edge_index, edge_type, self.m2m.num_relations)
         nodes = self.map_net(lanes.ctr, lanes.feat, edge_index, edge_type, relations)
         batch, scenes = node_batch(data, "agent"), num_scenes(data)

@@ -75,6 +75,16 @@ def test_three_lane_chain_pins_pre_and_suc() -> None:
     assert conv(x, edge_index, edge_type).view(-1).tolist() == [10.0, 100.0, 0.0]
 
 
+def test_without_lateral_edges_only_left_and_right_are_empty() -> None:
+    data = _chain(3, {"left": [(1, 0)], "right": [(0, 1)]})
+    full = lane_relations(data, num_scales=2)
+    index, types = lane_relations(data, num_scales=2, lateral=False)
+    for name in relation_names(2):
+        want = set() if name in ("left", "right") else _relation(*full, name, 2)
+        assert _relation(index, types, name, 2) == want
+    assert index.shape[1] == full[0].shape[1] - 2
+
+
 def _scipy_powers(edge_index: np.ndarray, num: int, scales: int) -> list[set[tuple[int, int]]]:
     """The official construction: a boolean CSR matrix squared ``scales - 1`` times."""
     mat = sparse.csr_matrix(

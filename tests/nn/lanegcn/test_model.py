@@ -192,6 +192,21 @@ def test_map_inputs_and_errors(
         teacher(graph)
 
 
+def test_without_lateral_edges_the_teacher_ignores_left_and_right(
+    make_scene: Callable[..., Scene], make_model: Callable[..., LaneGCN]
+) -> None:
+    graph = build_graph(make_scene(0))
+    assert graph["lane", "left", "lane"].edge_index.shape[1] > 0
+    unlinked = graph.clone()
+    for rel in ("left", "right"):
+        unlinked["lane", rel, "lane"].edge_index = torch.zeros((2, 0), dtype=torch.long)
+    full, blind = make_model("map"), make_model("map", lateral_edges=False)
+    assert _count(full) == _count(blind)  # the same parameters, the same seed
+    with torch.no_grad():
+        assert torch.equal(blind(graph)["loc"], full(unlinked)["loc"])
+        assert not torch.allclose(full(graph)["loc"], blind(graph)["loc"])
+
+
 def test_training_steps_reach_every_parameter(
     make_scene: Callable[..., Scene], make_model: Callable[..., LaneGCN]
 ) -> None:
