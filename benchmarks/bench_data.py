@@ -34,7 +34,6 @@ import json
 import os
 import platform
 import statistics
-import subprocess
 import sys
 import tempfile
 import time
@@ -43,6 +42,7 @@ from typing import Any
 
 import numpy as np
 import torch
+from provenance import commit_label
 
 from fokd_pyg.data.argoverse2 import load_scenario
 from fokd_pyg.data.source import data_root
@@ -216,18 +216,9 @@ def bench_av2_reader(repeats: int) -> dict[str, Any]:
 
 
 def _provenance() -> dict[str, Any]:
-    repo = Path(__file__).resolve().parent.parent
-    head = subprocess.run(
-        ["git", "-C", str(repo), "rev-parse", "--short", "HEAD"], capture_output=True, text=True
-    ).stdout.strip()
-    dirty = subprocess.run(
-        ["git", "-C", str(repo), "status", "--porcelain", "-uno", "--", "fokd_pyg", "benchmarks"],
-        capture_output=True,
-        text=True,
-    ).stdout.strip()
     return {
         "date": datetime.datetime.now(datetime.timezone.utc).strftime("%Y-%m-%d %H:%M UTC"),
-        "commit": head + ("+dirty" if dirty else ""),
+        "commit": commit_label(),
         "command": " ".join(["python", *sys.argv]),
         "load_1min": round(os.getloadavg()[0], 2),
     }

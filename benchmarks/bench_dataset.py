@@ -49,6 +49,7 @@ from pathlib import Path
 from typing import Any
 
 import torch
+from provenance import commit_label
 from torch_geometric.loader import DataLoader
 
 from fokd_pyg.data.dataset import SceneGraphDataset
@@ -85,16 +86,9 @@ def load() -> list[float]:
 
 def provenance(command: list[str]) -> dict[str, Any]:
     """Date, commit (with a ``+dirty`` mark for uncommitted changes), command, machine."""
-    git = ["git", "-C", str(REPO)]
-    commit = subprocess.run([*git, "rev-parse", "--short", "HEAD"], capture_output=True, text=True)
-    dirty = subprocess.run([*git, "status", "--porcelain", "-uno", "--", "fokd_pyg", "benchmarks"],
-                           capture_output=True, text=True)  # fmt: skip
-    label = commit.stdout.strip() + ("+dirty" if dirty.stdout.strip() else "")
-    if commit.returncode != 0:  # an exported tree (git archive): the exporter names it
-        label = os.environ.get("FOKD_COMMIT", "unknown") + " (exported tree)"
     return {
         "date": datetime.datetime.now(datetime.timezone.utc).strftime("%Y-%m-%d %H:%M UTC"),
-        "commit": label,
+        "commit": commit_label(),
         "command": " ".join(["python", *command]),
         "machine": f"{platform.machine()}, {os.cpu_count()} CPUs, torch {torch.__version__}",
         "torch_threads": torch.get_num_threads(),

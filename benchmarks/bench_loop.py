@@ -28,13 +28,13 @@ import argparse
 import json
 import os
 import statistics
-import subprocess
 import tempfile
 import time
 from pathlib import Path
 from typing import Any
 
 import torch
+from provenance import commit_label
 from torch_geometric.loader import DataLoader
 
 from fokd_pyg.training import TrainConfig, load_dataset, load_trained, train
@@ -167,9 +167,7 @@ def main() -> None:
     rate = {k: scenes / v for k, v in medians.items()}
     result: dict[str, Any] = {
         "date": time.strftime("%Y-%m-%d"),
-        "commit": subprocess.run(
-            ["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True
-        ).stdout.strip(),
+        "commit": commit_label(),
         "command": "python benchmarks/bench_loop.py "
         + " ".join(
             f"--{k.replace('_', '-')} {v}" for k, v in vars(args).items() if not isinstance(v, bool)

@@ -56,6 +56,7 @@ from typing import Any
 
 import numpy as np
 import torch
+from provenance import commit_label
 from torch import Tensor
 from torch_geometric.loader import DataLoader
 
@@ -331,26 +332,6 @@ def matmul_gflops(repeats: int = 10) -> float:
     return 2 * 1024**3 / statistics.median(times) / 1e9
 
 
-def commit() -> str:
-    try:
-        out = subprocess.run(
-            ["git", "rev-parse", "--short", "HEAD"],
-            capture_output=True,
-            text=True,
-            check=True,
-            cwd=Path(__file__).parent,
-        )
-        dirty = subprocess.run(
-            ["git", "status", "--porcelain", "--", "fokd_pyg/nn/lanegcn", Path(__file__).name],
-            capture_output=True,
-            text=True,
-            cwd=Path(__file__).parent.parent,
-        ).stdout.strip()
-        return out.stdout.strip() + ("+uncommitted-lanegcn-changes" if dirty else "")
-    except (OSError, subprocess.CalledProcessError):
-        return "unknown"
-
-
 def profile_ours(step: Callable[[int], None], path: Path, rows: int = 25) -> str:
     """A ``torch.profiler`` table (self CPU time) of one step of ours."""
     from torch.profiler import ProfilerActivity, profile
@@ -484,7 +465,7 @@ def main() -> None:
         "note": "the machine was shared with other jobs (see loadavg): absolute scenes/s "
         "are under load, the same-run ratio is what compares",
         "date": started.isoformat(timespec="seconds"),
-        "commit": commit(),
+        "commit": commit_label(("fokd_pyg/nn/lanegcn", "benchmarks/lanegcn_vs_official.py")),
         "command": "python " + " ".join([Path(sys.argv[0]).as_posix(), *sys.argv[1:]]),
         "machine": {
             "cpus": os.cpu_count(),

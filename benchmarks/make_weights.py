@@ -17,10 +17,10 @@ from __future__ import annotations
 import argparse
 import datetime
 import json
-import subprocess
 from pathlib import Path
 from typing import Any
 
+from provenance import commit_label
 from torch_geometric.loader import DataLoader
 
 from fokd_pyg.evaluate import evaluate
@@ -48,15 +48,6 @@ carry the same licence (see the Argoverse terms of use).
 `weights/manifest.json` holds the same facts in machine-readable form; a test evaluates
 every file on the validation data and checks the numbers below (to 1e-6).
 """
-
-
-def _commit() -> str:
-    try:
-        out = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True,
-                             text=True, check=True, cwd=WEIGHTS.parent)  # fmt: skip
-        return out.stdout.strip()
-    except (OSError, subprocess.CalledProcessError):
-        return "unknown"
 
 
 def evaluate_file(path: Path, val_data: str, cache_dir: str) -> dict[str, float]:
@@ -106,7 +97,7 @@ def main() -> None:
     roles = dict(item.split("=", 1) for item in args.role)
     manifest_path = WEIGHTS / "manifest.json"
     entries = json.loads(manifest_path.read_text()) if manifest_path.is_file() else {}
-    commit = _commit()
+    commit = commit_label()
     today = datetime.date.today().isoformat()
     for item in args.runs:
         name, ckpt = item.split("=", 1)
