@@ -88,6 +88,12 @@ def main() -> None:
     parser.add_argument(
         "--warmup-epochs", type=float, default=0.0, help="linear learning-rate warm-up (epochs)"
     )
+    parser.add_argument(
+        "--num-modes",
+        type=int,
+        default=6,
+        help="K of every model; above 6 each is scored at K = 6 (its most probable modes) and at K",
+    )
     parser.add_argument("--seeds", default="0", help="comma-separated, e.g. 0,1,2")
     parser.add_argument("--limit", type=int, default=None, help="first N training scenes")
     parser.add_argument("--val-limit", type=int, default=None)
@@ -149,7 +155,7 @@ def main() -> None:
         variants = {v: VARIANTS[v] for v in chosen}
     tag = args.tag or re.sub(
         r"[^A-Za-z0-9]+", "-", f"{args.backbone}_{args.data.split(':')[0]}"
-    ).strip("-")
+    ).strip("-") + ("" if args.num_modes == 6 else f"_K{args.num_modes}")
     options = {"cache_teacher": not args.live_teacher}
     for key in ("lambda_fd", "lambda_od"):
         if getattr(args, key) is not None:
@@ -177,6 +183,7 @@ def main() -> None:
             batch_size=args.batch_size,
             lr=args.lr,
             warmup_epochs=args.warmup_epochs,
+            num_modes=args.num_modes,
             seed=seed,
             model_kwargs=json.loads(args.model_kwargs),
             device=args.device,

@@ -288,7 +288,9 @@ def compare(
     trained: dict[str, str] | None = None,
 ) -> dict[str, dict[str, Any]]:
     """Train teacher, mapless baseline and FOKD variants with ``base``'s budget and seed,
-    and evaluate each on ``val_data``.
+    and evaluate each on ``val_data`` at K = 6 and, for ``base.num_modes`` above 6, also at
+    that K (``minFDE_20`` beside ``minFDE_6``: the K = 6 metrics score a model's 6 most
+    probable modes).
 
     A run folder that already holds the same run is reused: finished runs are not
     trained again and interrupted ones resume, so a stopped comparison continues.
@@ -357,6 +359,8 @@ def compare(
     for entry in runs.values():
         model, _ = load_trained(entry["ckpt"], base.device)
         entry["metrics"] = evaluate(model, loader, device=base.device)
+        if base.num_modes > 6:  # also at its own K (K = 6: its 6 most probable modes)
+            entry["metrics"].update(evaluate(model, loader, k=base.num_modes, device=base.device))
         entry["train_seconds"] = logged_seconds(Path(entry["ckpt"]).parent)
     for name, entry in runs.items():
         if name not in ("teacher", "mapless"):

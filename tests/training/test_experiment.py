@@ -117,6 +117,16 @@ def test_compare_reuses_finished_runs_and_resumes_interrupted_ones(tmp_path: Pat
     assert {name for name, run in after.items() if run["seconds"] > 0} == {"FOKD"}
 
 
+def test_compare_with_more_modes_scores_them_at_k_6_and_at_their_k(tmp_path: Path) -> None:
+    base = _base(tmp_path, num_modes=8)
+    runs = compare(base, VAL, tmp_path / "runs", variants={}, log=lambda _: None)
+    for run in runs.values():
+        metrics = run["metrics"]
+        assert {"minFDE_6", "MR_6", "minFDE_8", "MR_8"} <= set(metrics)
+        assert metrics["minFDE_8"] <= metrics["minFDE_6"] + 1e-6  # more modes, no worse
+    assert load_checkpoint(tmp_path / "runs" / "teacher" / "last.pt")["config"]["num_modes"] == 8
+
+
 @pytest.mark.slow
 def test_compare_with_two_jobs_matches_one_job(tmp_path: Path) -> None:
     base = _base(tmp_path, threads=1)
