@@ -155,7 +155,8 @@ def main() -> None:
         variants = {v: VARIANTS[v] for v in chosen}
     tag = args.tag or re.sub(
         r"[^A-Za-z0-9]+", "-", f"{args.backbone}_{args.data.split(':')[0]}"
-    ).strip("-") + ("" if args.num_modes == 6 else f"_K{args.num_modes}")
+    ).strip("-")
+    tag += "" if args.num_modes == 6 else f"_K{args.num_modes}"  # its own folders and file
     options = {"cache_teacher": not args.live_teacher}
     for key in ("lambda_fd", "lambda_od"):
         if getattr(args, key) is not None:
