@@ -3,8 +3,8 @@
 A map-based teacher is only worth distilling if it reads the map. This trains one
 teacher per setting (``--settings``: ``;``-separated, each ``lr=...,warmup=...``) on the
 training part of a split of the training scenes and evaluates it on the tuning part,
-twice: as trained, and with its lane -> agent edges removed (the agent-map layer then
-sees no lane). ``map reliance`` = minFDE_6 without the lanes - minFDE_6 with them: near 0
+twice: as trained, and with its lane nodes removed, and with them every lane edge (it
+then sees no map). ``map reliance`` = minFDE_6 without the lanes - minFDE_6 with them: near 0
 for a teacher that ignores the map. The validation split is never read, so a setting
 chosen here does not overstate itself on it.
 
@@ -72,6 +72,15 @@ def train_command(args: argparse.Namespace, setting: dict[str, Any], out: Path) 
     return command
 
 
+def without_lanes(batch: Any) -> Any:
+    """``batch`` with no lane nodes and so no lane edge of any type: every map model
+    (HiVT's agent-map layer, LaneGCN's map net, DenseTNT's lanes and goals) sees no map."""
+    blind = batch.subgraph({"lane": torch.zeros(0, dtype=torch.long)})
+    if "ptr" in blind["lane"]:  # per-scene offsets of the lanes that are gone
+        blind["lane"].ptr = torch.zeros_like(blind["lane"].ptr)
+    return blind
+
+
 @torch.no_grad()
 def map_reliance(path: Path, spec: str, cache_dir: str) -> dict[str, Any]:
     """Metrics of the teacher at ``path`` on ``spec`` with and without its lanes."""
@@ -81,9 +90,7 @@ def map_reliance(path: Path, spec: str, cache_dir: str) -> dict[str, Any]:
     with_map, without = ForecastMetrics(k=6), ForecastMetrics(k=6)
     for batch in DataLoader(dataset, batch_size=32):
         with_map.update(*focal_predictions(batch, model(batch)))
-        blind = batch.clone()
-        edges = blind["lane", "to", "agent"].edge_index
-        blind["lane", "to", "agent"].edge_index = edges[:, :0]
+        blind = without_lanes(batch)
         without.update(*focal_predictions(blind, model(blind)))
     full, none = with_map.compute(), without.compute()
     return {
