@@ -165,8 +165,7 @@ def build_graph(
     if with_lanes:
         _lane_nodes(data, scene, origin, cos, sin, agent_cur, agent_ok, radius, prune_lanes)
     if with_proxies:
-        agent_type = scene.agent_type[keep].astype(np.int64)
-        _proxy_nodes(data, pos, valid, agent_type, t_obs, proxy_stride, agent_cur, agent_ok, radius)
+        _proxy_nodes(data, pos, valid, t_obs, proxy_stride, agent_cur, agent_ok, radius)
     return data
 
 
@@ -275,7 +274,6 @@ def _proxy_nodes(
     data: SceneGraph,
     pos: np.ndarray,
     valid: np.ndarray,
-    agent_type: np.ndarray,
     t_obs: int,
     stride: int,
     agent_cur: np.ndarray,
@@ -298,7 +296,7 @@ def _proxy_nodes(
     proxy.vector = torch.from_numpy(np.ascontiguousarray(vec, dtype=np.float32))
     proxy.agent_index = torch.from_numpy(agent_idx.astype(np.int64))
     proxy.time_step = torch.from_numpy(end_step.astype(np.int64))
-    proxy.agent_type = torch.from_numpy(agent_type[agent_idx])
+    proxy.agent_type = torch.from_numpy(data["agent"].type.numpy()[agent_idx])
     _store(data, ("proxy", "to", "agent")).edge_index = torch.from_numpy(edges)
 
 
