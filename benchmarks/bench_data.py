@@ -35,14 +35,13 @@ import os
 import platform
 import statistics
 import sys
-import tempfile
 import time
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import torch
-from provenance import commit_label
+from results_file import commit_label, write_json
 
 from fokd_pyg.data.argoverse2 import load_scenario
 from fokd_pyg.data.source import data_root
@@ -224,19 +223,6 @@ def _provenance() -> dict[str, Any]:
     }
 
 
-def _write(path: Path, payload: dict[str, Any]) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "w") as f:
-            json.dump(payload, f, indent=2)
-            f.write("\n")
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-
-
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--scenes", type=int, default=300, help="synthetic scenes per round")
@@ -254,7 +240,7 @@ def main() -> None:
             payload = {}
         av2 = {**_provenance(), **bench_av2_reader(args.av2_calls)}
         payload["argoverse2_reading"] = av2
-        _write(args.out, payload)
+        write_json(args.out, payload)
         print(
             f"Argoverse 2 scenario ({av2['agents']} agents, {av2['lane_segments']} lane "
             f"segments): direct {av2['direct_ms_median_wall']:.1f} ms, av2 "
@@ -276,7 +262,7 @@ def main() -> None:
         payload["argoverse2_reading"] = json.loads(args.out.read_text())["argoverse2_reading"]
     except (OSError, ValueError, KeyError):
         pass
-    _write(args.out, payload)
+    write_json(args.out, payload)
     print(
         f"synthetic scenes/s (av1): {synth['av1_scenes_per_s_wall']:.0f} wall, "
         f"{synth['av1_scenes_per_s_cpu']:.0f} cpu (target 200); av2: "

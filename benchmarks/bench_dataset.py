@@ -49,7 +49,7 @@ from pathlib import Path
 from typing import Any
 
 import torch
-from provenance import commit_label
+from results_file import commit_label, write_json
 from torch_geometric.loader import DataLoader
 
 from fokd_pyg.data.dataset import SceneGraphDataset
@@ -339,10 +339,7 @@ def write_part(out: Path, key: str, part: dict[str, Any]) -> None:
         content = {}
     content = {k: v for k, v in content.items() if k.startswith("builds") or k == "mmap_training"}
     content[key] = part
-    out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = out.with_name(f".{out.name}.{os.getpid()}.tmp")
-    tmp.write_text(json.dumps(content, indent=1) + "\n")
-    os.replace(tmp, out)
+    write_json(out, content, indent=1)
 
 
 def main() -> None:

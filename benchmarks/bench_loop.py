@@ -34,7 +34,7 @@ from pathlib import Path
 from typing import Any
 
 import torch
-from provenance import commit_label
+from results_file import commit_label, write_json
 from torch_geometric.loader import DataLoader
 
 from fokd_pyg.training import TrainConfig, load_dataset, load_trained, train
@@ -197,10 +197,7 @@ def main() -> None:
             f"{result['fokd_over_mapless_seconds']:.3f}, live teacher {live:.3f} (its floor, "
             f"1 + teacher forward / mapless step: {floor:.3f})"
         )
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = args.out.with_suffix(".tmp")
-    tmp.write_text(json.dumps(result, indent=2))
-    tmp.replace(args.out)
+    write_json(args.out, result)
     print(f"wrote {args.out}")
 
 

@@ -49,6 +49,7 @@ from itertools import cycle
 from pathlib import Path
 
 import torch
+from results_file import write_json
 from torch import Tensor, nn
 from torch_geometric.loader import DataLoader
 
@@ -423,10 +424,7 @@ def main() -> None:
         "rows": rows,
     }
     print(f"matmul reference {gflops:.0f} GFLOP/s; scenes: {agents:.1f} agents, {lanes:.0f} lanes")
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = args.out.with_suffix(".tmp")
-    tmp.write_text(json.dumps(result, indent=2))
-    tmp.replace(args.out)
+    write_json(args.out, result)
     print(f"wrote {args.out}")
 
 

@@ -16,7 +16,6 @@ The recipe was fixed on a tuning split (training towns seeded 7, validation seed
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import statistics
 import time
@@ -37,6 +36,7 @@ def main(argv: list[str] | None = None) -> dict:
     args = parser.parse_args(argv)
 
     import torch
+    from results_file import write_json
 
     from fokd_pyg.demo import demo_settings
     from fokd_pyg.evaluate import format_metrics
@@ -100,10 +100,7 @@ def main(argv: list[str] | None = None) -> dict:
         "load_average_at_end": list(os.getloadavg()),
         "cpus": os.cpu_count(),
     }
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = args.out.with_suffix(".tmp")
-    tmp.write_text(json.dumps(result, indent=2, default=str))
-    tmp.replace(args.out)
+    write_json(args.out, result, default=str)
     print(f"wrote {args.out}")
     return result
 

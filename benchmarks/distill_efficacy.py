@@ -53,6 +53,8 @@ import time
 from pathlib import Path
 from typing import Any
 
+from results_file import write_json
+
 from fokd_pyg.distill.output import MODE_MATCHINGS
 from fokd_pyg.evaluate import format_metrics
 from fokd_pyg.training import TrainConfig
@@ -255,9 +257,7 @@ def main() -> None:
         "gap_closed": closed,
         "per_seed": merged,
     }
-    tmp = out.with_suffix(".tmp")
-    tmp.write_text(json.dumps(result, indent=2))
-    tmp.replace(out)
+    write_json(out, result)
     print(f"wrote {out} ({wall / 60:.1f} min)")
 
 

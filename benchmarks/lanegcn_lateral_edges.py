@@ -20,18 +20,16 @@ the map's gain that needs the lateral edges).
 from __future__ import annotations
 
 import argparse
-import json
 import statistics
 from dataclasses import replace
 from datetime import date
 from pathlib import Path
 from typing import Any
 
-from provenance import commit_label
+from results_file import commit_label, write_json
 from torch_geometric.loader import DataLoader
 
 from fokd_pyg.evaluate import evaluate, format_metrics
-from fokd_pyg.files import atomic_write
 from fokd_pyg.training import TrainConfig, load_dataset, load_trained
 from fokd_pyg.training.experiment import logged_seconds, train_teachers
 
@@ -122,9 +120,7 @@ def main() -> None:
         },
     }
     out = args.out or RESULTS / f"lanegcn_lateral_edges_{args.tag}.json"
-    out.parent.mkdir(parents=True, exist_ok=True)
-    with atomic_write(out) as f:
-        f.write((json.dumps(result, indent=1) + "\n").encode())
+    write_json(out, result, indent=1)
     print(format_metrics(mean))
     print(f"lateral edges' share of the map's minFDE_6 gain: {result['lateral_share_minFDE_6']}")
     print(f"wrote {out}")

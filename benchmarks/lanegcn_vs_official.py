@@ -56,7 +56,7 @@ from typing import Any
 
 import numpy as np
 import torch
-from provenance import commit_label
+from results_file import commit_label, write_json
 from torch import Tensor
 from torch_geometric.loader import DataLoader
 
@@ -489,10 +489,7 @@ def main() -> None:
     }
     previous = json.loads(args.out.read_text()) if args.out.exists() else None
     result = with_history(result, previous)
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    tmp_out = args.out.with_suffix(".tmp")
-    tmp_out.write_text(json.dumps(result, indent=2))
-    tmp_out.replace(args.out)
+    write_json(args.out, result)
     print(f"wrote {args.out}")
 
 

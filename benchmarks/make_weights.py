@@ -20,7 +20,7 @@ import json
 from pathlib import Path
 from typing import Any
 
-from provenance import commit_label
+from results_file import commit_label
 from torch_geometric.loader import DataLoader
 
 from fokd_pyg.evaluate import evaluate

@@ -28,6 +28,7 @@ from pathlib import Path
 from typing import Any
 
 import torch
+from results_file import write_json
 from torch_geometric.loader import DataLoader
 
 from fokd_pyg.evaluate import focal_predictions
@@ -135,10 +136,7 @@ def main() -> None:
         log = [json.loads(line) for line in (out / "log.jsonl").read_text().splitlines()]
         entry.update(setting=setting, train_seconds=seconds, train_log=log)
         results["settings"][name] = entry
-        RESULTS.mkdir(parents=True, exist_ok=True)
-        tmp = out_file.with_suffix(".tmp")
-        tmp.write_text(json.dumps(results, indent=2))
-        tmp.replace(out_file)
+        write_json(out_file, results)
         print(
             f"{name}: minFDE_6 {entry['with_map']['minFDE_6']:.3f} with the map, "
             f"{entry['without_map']['minFDE_6']:.3f} without "

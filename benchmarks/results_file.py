@@ -1,12 +1,18 @@
-"""Which code a benchmark result came from: the commit label every results file records."""
+"""What every benchmark results file carries and how it is written: the commit label of
+the code that produced it, and an atomic JSON write."""
 
 from __future__ import annotations
 
+import json
 import os
 import subprocess
+from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
-__all__ = ["commit_label"]
+from fokd_pyg.files import atomic_write
+
+__all__ = ["commit_label", "write_json"]
 
 REPO = Path(__file__).resolve().parent.parent
 
@@ -24,3 +30,14 @@ def commit_label(paths: tuple[str, ...] = ("fokd_pyg", "benchmarks")) -> str:
     except (OSError, subprocess.CalledProcessError):
         return os.environ.get("FOKD_COMMIT", "unknown") + " (exported tree)"
     return head.stdout.strip() + ("+dirty" if dirty.stdout.strip() else "")
+
+
+def write_json(
+    path: Path, payload: Any, indent: int = 2, default: Callable[[Any], Any] | None = None
+) -> None:
+    """``payload`` as JSON with a final newline at ``path``, its folder made when missing,
+    written atomically: an interrupted write never replaces an earlier result.
+    ``default`` converts what JSON cannot hold (as in :func:`json.dumps`)."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with atomic_write(path) as f:
+        f.write((json.dumps(payload, indent=indent, default=default) + "\n").encode())
