@@ -16,7 +16,7 @@ mini train (``$FOKD_DATA``) or the synthetic town (``--data synthetic:scenes=256
 ``--device cpu`` runs the same code on the CPU (a smoke check of the script itself).
 
     python benchmarks/gpu_check.py --device cuda
-    python benchmarks/gpu_check.py --device cpu --data synthetic:scenes=64 --steps 2
+    python benchmarks/gpu_check.py --device cpu --data synthetic:scenes=64 --steps 2 --repeats 2
 """
 
 from __future__ import annotations
@@ -30,6 +30,7 @@ from pathlib import Path
 from typing import Any
 
 import torch
+from results_file import write_json
 from torch_geometric.loader import DataLoader
 
 from fokd_pyg.distill import Distiller
@@ -203,8 +204,7 @@ def main() -> None:
         print(f"{part}: " + json.dumps({k: v for k, v in result.items() if k not in ("torch",)}))
     out = args.out or (RESULTS if device.type == "cuda" else None)
     if out is not None:
-        out.parent.mkdir(parents=True, exist_ok=True)
-        out.write_text(json.dumps(result, indent=2))
+        write_json(out, result)
         print(f"wrote {out}")
 
 
