@@ -209,8 +209,8 @@ def lane_relations(
         index += [pairs, pairs.flip(0)]
         types += [2 * k, 2 * k + 1]
     for r, relation in enumerate(("left", "right")):
-        pairs = _coalesce(_edges(data, relation), num).flip(0)
-        index.append(pairs if lateral else pairs[:, :0])
+        edges = _edges(data, relation)
+        index.append(_coalesce(edges, num).flip(0) if lateral else edges[:, :0])
         types.append(2 * num_scales + r)
     edge_type = torch.cat(
         [
