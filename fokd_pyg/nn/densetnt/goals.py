@@ -17,7 +17,27 @@ from __future__ import annotations
 import torch
 from torch import Tensor
 
-__all__ = ["dense_grid", "nucleus", "sparse_goals", "unique_first"]
+__all__ = ["dense_grid", "nucleus", "row_keys", "sparse_goals", "unique_first"]
+
+
+def row_keys(keys: Tensor) -> Tensor | None:
+    """One long ``[M]`` per row of ``keys [M, C]`` (long), equal exactly where the rows are
+    equal: the columns, offset by their minima, as digits of a mixed-radix number; None
+    when that number could overflow int64.
+
+    ``torch.unique(dim=0)`` is a row-by-row sort on the CPU (hundreds of thousands of
+    small tensor ops for a batch's goals); a 1-D key sorts as one tensor.
+    """
+    low, high = keys.min(0).values, keys.max(0).values
+    spans = (high - low + 1).tolist()
+    stride, strides = 1, []
+    for span in reversed(spans):
+        strides.append(stride)
+        stride *= span
+    if stride >= 2**62:
+        return None
+    factors = torch.tensor(strides[::-1], dtype=torch.long, device=keys.device)
+    return ((keys - low) * factors).sum(1)
 
 
 def unique_first(keys: Tensor) -> Tensor:
@@ -25,7 +45,11 @@ def unique_first(keys: Tensor) -> Tensor:
     (long), in order of first occurrence."""
     if keys.shape[0] == 0:
         return torch.zeros(0, dtype=torch.long, device=keys.device)
-    _, inverse = torch.unique(keys, dim=0, return_inverse=True)
+    flat = row_keys(keys)
+    if flat is None:
+        _, inverse = torch.unique(keys, dim=0, return_inverse=True)
+    else:
+        _, inverse = torch.unique(flat, return_inverse=True)
     index = torch.arange(keys.shape[0], device=keys.device)
     first = torch.full((int(inverse.max()) + 1,), keys.shape[0], device=keys.device)
     first = first.scatter_reduce(0, inverse, index, "amin")

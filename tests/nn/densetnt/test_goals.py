@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import torch
 
-from fokd_pyg.nn.densetnt.goals import dense_grid, nucleus, sparse_goals, unique_first
+from fokd_pyg.nn.densetnt.goals import dense_grid, nucleus, row_keys, sparse_goals, unique_first
 
 
 def _lanes(*polylines: list[list[float]], scene: list[int] | None = None):
@@ -57,6 +57,33 @@ def test_grid_rounding_is_half_to_even() -> None:
 def test_unique_first_keeps_the_order_of_first_occurrence() -> None:
     keys = torch.tensor([[3, 1], [0, 0], [3, 1], [2, 2], [0, 0]])
     assert unique_first(keys).tolist() == [0, 1, 3]
+
+
+def _first_occurrences(rows: list[list[int]]) -> list[int]:
+    seen: dict[tuple[int, ...], int] = {}
+    for i, row in enumerate(rows):
+        seen.setdefault(tuple(row), i)
+    return sorted(seen.values())
+
+
+def test_unique_first_equals_a_python_scan_of_random_rows() -> None:
+    g = torch.Generator().manual_seed(0)
+    for span in (3, 40, 10**6):
+        keys = torch.randint(-span, span, (500, 3), generator=g)
+        keys = torch.cat([keys, keys[torch.randint(0, 500, (300,), generator=g)]])
+        assert unique_first(keys).tolist() == _first_occurrences(keys.tolist())
+
+
+def test_row_keys_are_equal_exactly_for_equal_rows_and_refuse_overflow() -> None:
+    keys = torch.tensor([[0, 5, -2], [0, 5, -2], [1, 5, -2], [0, 6, -2], [0, 5, -1]])
+    flat = row_keys(keys)
+    assert flat is not None
+    assert flat[0] == flat[1] and len(set(flat[1:].tolist())) == 4
+    wide = torch.tensor([[-(2**40), 0], [2**40, 1]])
+    assert row_keys(wide) is not None  # spans 2^41 + 1 and 2: the key fits
+    wide3 = torch.tensor([[-(2**40), 0, 0], [2**40, 2**30, 0], [0, 0, 0]])
+    assert row_keys(wide3) is None
+    assert unique_first(torch.cat([wide3, wide3])).tolist() == [0, 1, 2]
 
 
 def test_nucleus_of_the_lane_scores() -> None:
