@@ -26,7 +26,7 @@ from typing import Any
 
 import torch
 
-from fokd_pyg.data.shard_codec import encode_shard
+from fokd_pyg.data.shard_build import build_encoded_shard
 from fokd_pyg.data.source import SceneSource, validates_scenes
 from fokd_pyg.files import atomic_write
 from fokd_pyg.graph import build_graph
@@ -133,26 +133,44 @@ def build_shard(
     shard: dict[str, Any],
     on_scene: Callable[[], None] | None = None,
 ) -> dict[str, Any]:
-    """Build graphs ``shard['start']:+count``, write the shard file, return its manifest entry."""
-    graphs = []
-    # Validated once: by the source when it says so, else by build_graph.
+    """Build graphs ``shard['start']:+count``, write the shard file, return its manifest entry.
+
+    The scenes are read one by one, then built together
+    (:func:`~fokd_pyg.data.shard_build.build_encoded_shard`); a failure there is traced to
+    its scene by building the graphs one by one, so that the error names it.
+    """
+    scenes = []
+    # Validated once: by the source when it says so, else here.
     graph_kwargs = {"validate": not validates_scenes(source), **graph_kwargs}
     for index in range(shard["start"], shard["start"] + shard["count"]):
-        scene = None
         try:
-            scene = source[index]
-            graphs.append(build_graph(scene, **graph_kwargs))
+            scenes.append(source[index])
         except SceneError:
             raise
         except Exception as exc:
-            what = "reading" if scene is None else f"scene {scene.scene_id!r} (file {scene.source})"
             raise RuntimeError(
-                f"{source.name}: scene index {index}: {what}: {type(exc).__name__}: {exc}"
+                f"{source.name}: scene index {index}: reading: {type(exc).__name__}: {exc}"
             ) from exc
         if on_scene is not None:
             on_scene()
+    try:
+        encoded = build_encoded_shard(scenes, **graph_kwargs)
+    except SceneError:
+        raise
+    except Exception:
+        for index, scene in enumerate(scenes, start=shard["start"]):
+            try:
+                build_graph(scene, **graph_kwargs)
+            except SceneError:
+                raise
+            except Exception as exc:
+                raise RuntimeError(
+                    f"{source.name}: scene index {index}: scene {scene.scene_id!r} "
+                    f"(file {scene.source}): {type(exc).__name__}: {exc}"
+                ) from exc
+        raise
     buffer = io.BytesIO()
-    torch.save(encode_shard(graphs), buffer)
+    torch.save(encoded, buffer)
     payload = buffer.getvalue()
     with atomic_write(folder / shard["file"]) as f:
         f.write(payload)

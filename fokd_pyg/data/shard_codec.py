@@ -19,7 +19,14 @@ from torch import Tensor
 
 from fokd_pyg.graph import SceneGraph
 
-__all__ = ["SCHEMA_VERSION", "SHARD_FORMAT", "DecodedShard", "decode_shard", "encode_shard"]
+__all__ = [
+    "SCHEMA_VERSION",
+    "SHARD_FORMAT",
+    "DecodedShard",
+    "decode_shard",
+    "encode_shard",
+    "pack_field",
+]
 
 #: Bump whenever the graph schema or the shard format changes: old caches are not read.
 SCHEMA_VERSION = 3
@@ -80,13 +87,19 @@ def _pack_tensors(
         return {"tensors": values}
     present_values = [v for v in values if v is not None]
     sizes = [v.shape[dim] if v is not None else 0 for v in values]
-    data = torch.cat(present_values, dim=dim)
+    return pack_field(torch.cat(present_values, dim=dim), dim, sizes, present)
+
+
+def pack_field(data: Tensor, dim: int, sizes: list[int], present: list[bool]) -> dict[str, Any]:
+    """The stored form of one (store, attribute) of a shard: the graphs' tensors already
+    concatenated along ``dim`` into ``data``, graph ``i`` holding ``sizes[i]`` entries
+    (0 where ``present[i]`` is False); int64 narrowed to int32 where the values fit."""
     dtype = str(data.dtype).removeprefix("torch.")
     if data.dtype == torch.int64:
         low, high = torch.aminmax(data) if data.numel() else (torch.tensor(0), torch.tensor(0))
         if _INT32.min <= low and high <= _INT32.max:
             data = data.to(torch.int32)
-    ptr = torch.zeros(len(values) + 1, dtype=torch.int64)
+    ptr = torch.zeros(len(sizes) + 1, dtype=torch.int64)
     ptr[1:] = torch.tensor(sizes, dtype=torch.int64).cumsum(0)
     return {"data": data, "dim": dim, "dtype": dtype, "ptr": ptr, "present": present}
 
