@@ -4,12 +4,13 @@ from a memory-mapped cache.
 ``builds`` (the default): the graph cache of a whole split (default Argoverse 1 mini
 train, 3,552 scenes) built from scratch with 0, 1 and 2 worker processes in the same
 run, so that the three come from the same machine state (``--repeats`` rounds, in turn).
-Each build is timed from ``SceneGraphDataset(...)`` to its return: reading every scene
-from the source as a run of ``--backbone`` opens it (for ``av1-mini`` the lane graph is
-rebuilt from the geometry only for a backbone that reads lane edges: ``--backbone
-lanegcn``; the default, HiVT-64, reads none, as the official HiVT preprocessing), building
-its graph, encoding and writing the shards, and loading, checksumming and decoding every
-shard in the parent. The process pool's first start (the forkserver importing torch) is
+Each build is timed from ``SceneGraphDataset(...)`` to its return, on a freshly opened
+source: reading the source's file and every scene as a run of ``--backbone`` opens it
+(for ``av1-mini`` the lane graph is rebuilt from the geometry only for a backbone that
+reads lane edges: ``--backbone lanegcn``; the default, HiVT-64, reads none, as the
+official HiVT preprocessing), building the graphs, encoding and writing the shards, and
+loading and decoding every shard in the parent (its checksum is checked when the cache
+is next opened). The process pool's first start (the forkserver importing torch) is
 timed apart, once, before the builds; later pools reuse the server. ``ms per scene per
 core`` is wall time x max(1, workers) / scenes. A per-stage split of the in-process cost
 on the first shard says where the time goes. Then the cache is reopened (load, checksum
@@ -54,6 +55,7 @@ from torch_geometric.loader import DataLoader
 
 from fokd_pyg.data.dataset import SceneGraphDataset
 from fokd_pyg.data.registry import open_source
+from fokd_pyg.data.shard_build import build_encoded_shard
 from fokd_pyg.data.shard_codec import encode_shard
 from fokd_pyg.data.source import FirstScenes, SceneSource, validates_scenes
 from fokd_pyg.graph import build_graph
@@ -96,18 +98,24 @@ def provenance(command: list[str]) -> dict[str, Any]:
 
 
 def stage_split(source: SceneSource, count: int) -> dict[str, float]:
-    """In-process milliseconds per scene of each build stage on the first ``count`` scenes."""
+    """In-process milliseconds per scene of each build stage on the first ``count`` scenes:
+    reading, then graph building and encoding as the builder does it (the shard at once)
+    and graph by graph (``build_graph`` then ``encode_shard``), then serialising."""
     indices = range(min(count, len(source)))
     scenes, read_s = timed(lambda: [source[i] for i in indices])
     validate = not validates_scenes(source)  # as the builder: checked once
     graphs, graph_s = timed(lambda: [build_graph(s, validate=validate) for s in scenes])
-    _, encode_s = timed(lambda: torch.save(encode_shard(graphs), io.BytesIO()))
+    _, encode_s = timed(lambda: encode_shard(graphs))
+    shard, at_once_s = timed(lambda: build_encoded_shard(scenes, validate=validate))
+    _, save_s = timed(lambda: torch.save(shard, io.BytesIO()))
     n = len(scenes)
     return {
         "scenes": n,
         "read_scene_ms": round(read_s / n * 1e3, 3),
-        "build_graph_ms": round(graph_s / n * 1e3, 3),
-        "encode_and_serialise_ms": round(encode_s / n * 1e3, 3),
+        "build_encoded_shard_ms": round(at_once_s / n * 1e3, 3),
+        "graph_by_graph_build_graph_ms": round(graph_s / n * 1e3, 3),
+        "graph_by_graph_encode_ms": round(encode_s / n * 1e3, 3),
+        "serialise_ms": round(save_s / n * 1e3, 3),
     }
 
 
@@ -136,9 +144,12 @@ def bench_builds(args: argparse.Namespace) -> dict[str, Any]:
         for workers in args.workers:
             with tempfile.TemporaryDirectory(prefix="fokd-bench-dataset-") as root:
                 loads[workers].append(os.getloadavg()[0])
+                # A fresh source each time: its file is read inside the timed build, as
+                # in a first build (the workers read it themselves either way).
+                fresh = open_source(args.source, lane_edges=lane_edges)
                 ds, wall = timed(
-                    lambda w=workers, r=root: SceneGraphDataset(
-                        source, r, workers=w, progress=False, shard_size=args.shard_size
+                    lambda w=workers, r=root, f=fresh: SceneGraphDataset(
+                        f, r, workers=w, progress=False, shard_size=args.shard_size
                     )
                 )
                 report = ds.build_report or {}
@@ -181,10 +192,11 @@ def bench_builds(args: argparse.Namespace) -> dict[str, Any]:
     result["note"] = (
         "on a machine shared with other jobs (load average above) the wall-clock ratios "
         "between worker counts are not final. ms_per_scene_per_core = wall x max(1, "
-        "workers) / scenes, the whole build: reading the scenes (for av1-mini the lane "
-        "graph rebuild only when lane_graph is true), build_graph, encoding and writing "
-        "the shards, loading them in the parent. cpu_s: CPU time of the builders (the "
-        "workers, or this process for 0 workers) plus, with workers, this process's"
+        "workers) / scenes, the whole build: reading the source file and the scenes (for "
+        "av1-mini the lane graph rebuild only when lane_graph is true), building the "
+        "graphs, encoding and writing the shards, loading them in the parent. cpu_s: CPU "
+        "time of the builders (the workers, or this process for 0 workers) plus, with "
+        "workers, this process's"
     )
     result.update(bench_access(source, args.shard_size))
     return result

@@ -245,7 +245,9 @@ class SceneGraphDataset(Dataset):
                 built[entry["file"]] = entry
                 mean = sum(e["bytes"] for e in built.values()) / len(built)
                 self._cache_bytes = kept + int(mean * len(todo))
-                graphs = self._load_shard(entry, warn=False)
+                # Just written (atomically) from the bytes its checksum was taken of: the
+                # size is checked, the checksum is left to the cache's next opening.
+                graphs = self._load_shard(entry, warn=False, verify=False)
                 if graphs is None:
                     raise RuntimeError(f"shard {self.cache_dir / entry['file']} unreadable")
                 loaded[entry["file"]] = graphs
@@ -291,7 +293,9 @@ class SceneGraphDataset(Dataset):
             return None
         return manifest
 
-    def _load_shard(self, shard: dict[str, Any], warn: bool = True) -> DecodedShard | None:
+    def _load_shard(
+        self, shard: dict[str, Any], warn: bool = True, verify: bool = True
+    ) -> DecodedShard | None:
         path = self.cache_dir / shard["file"]
         try:
             size = path.stat().st_size
@@ -299,11 +303,13 @@ class SceneGraphDataset(Dataset):
                 raise ValueError(f"{size} bytes, manifest says {shard['bytes']}")
             if self.mapped:  # mapped to find the tensors, then read with pread
                 content = file_backed(torch.load(path, mmap=True, weights_only=True), path)
-            else:
+            elif verify:
                 payload = path.read_bytes()
                 if hashlib.sha1(payload).hexdigest() != shard["sha1"]:
                     raise ValueError("checksum mismatch")
                 content = torch.load(io.BytesIO(payload), weights_only=True)
+            else:
+                content = torch.load(path, weights_only=True)
             graphs = decode_shard(content, str(path))
             if len(graphs) != shard["count"]:
                 raise ValueError(f"{len(graphs)} graphs, manifest says {shard['count']}")
