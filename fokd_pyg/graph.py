@@ -1,5 +1,9 @@
 """``Scene -> HeteroData``: the one place scenes become PyG graphs.
 
+(The graph cache builds a shard's graphs together with
+:func:`fokd_pyg.data.shard_build.build_encoded_shard`, whose stored graphs equal these
+bit for bit; a change here must be made there too, and its tests compare the two.)
+
 The scene frame is HiVT's: the origin is the reference agent's (the AV, else the focal
 agent) position at the last observed step ``T_obs - 1``, rotated so that its last
 observed displacement points along +x.
