@@ -49,7 +49,7 @@ from torch_geometric.data import HeteroData
 
 from fokd_pyg.scene import LANE_EDGE_TYPES, Scene
 
-__all__ = ["SceneGraph", "build_graph", "mapless", "scene_frame"]
+__all__ = ["SceneGraph", "agent_arrays", "build_graph", "mapless", "scene_frame"]
 
 
 class SceneGraph(HeteroData):
@@ -173,18 +173,26 @@ def build_graph(
     return data
 
 
-def _agent_nodes(
-    data: SceneGraph, scene: Scene, keep: np.ndarray, pos: np.ndarray, valid: np.ndarray
-) -> None:
-    t_obs = scene.historical_steps
-    cur = t_obs - 1
-    n = keep.size
-    padding = ~valid
-    obs_count = valid[:, :t_obs].sum(axis=1)
-    no_future = padding[:, cur] | (obs_count < 2)
-    padding[no_future, t_obs:] = True
+def agent_arrays(
+    pos: np.ndarray, valid: np.ndarray, t_obs: int
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """The per-agent arrays of the ``agent`` nodes, each row from its own track only (so
+    the rows of several scenes can be computed at once).
 
+    Args:
+        pos: ``[N, T, 2]`` float32 scene-frame positions, zero where unobserved.
+        valid: ``[N, T]`` observed steps.
+        t_obs: Observed steps.
+
+    Returns:
+        ``padding_mask [N, T]``, ``x [N, T_obs, 2]``, ``bos_mask [N, T_obs]``, ``heading
+        [N]`` float32 and ``y [N, T_fut, 2]`` float32 (module docstring).
+    """
+    n, cur = pos.shape[0], t_obs - 1
+    padding = ~valid
     hist_valid = valid[:, :t_obs]
+    no_future = padding[:, cur] | (hist_valid.sum(axis=1) < 2)
+    padding[no_future, t_obs:] = True
     both = hist_valid[:, 1:] & hist_valid[:, :-1]
     x = np.zeros((n, t_obs, 2), np.float32)
     x[:, 1:] = np.where(both[..., None], pos[:, 1:t_obs] - pos[:, : t_obs - 1], 0.0)
@@ -202,7 +210,15 @@ def _agent_nodes(
 
     y = pos[:, t_obs:] - pos[:, cur : cur + 1]
     y[padding[:, t_obs:]] = 0.0
+    return padding, x, bos, heading.astype(np.float32), np.ascontiguousarray(y, np.float32)
 
+
+def _agent_nodes(
+    data: SceneGraph, scene: Scene, keep: np.ndarray, pos: np.ndarray, valid: np.ndarray
+) -> None:
+    t_obs = scene.historical_steps
+    n = keep.size
+    padding, x, bos, heading, y = agent_arrays(pos, valid, t_obs)
     focal = int(np.searchsorted(keep, scene.focal))
     agent = _store(data, "agent")
     agent.num_nodes = n
@@ -210,9 +226,9 @@ def _agent_nodes(
     agent.pos = torch.from_numpy(np.ascontiguousarray(pos[:, :t_obs]))
     agent.padding_mask = torch.from_numpy(padding)
     agent.bos_mask = torch.from_numpy(bos)
-    agent.heading = torch.from_numpy(heading.astype(np.float32))
+    agent.heading = torch.from_numpy(heading)
     agent.type = torch.from_numpy(scene.agent_type[keep].astype(np.int64))
-    agent.y = torch.from_numpy(np.ascontiguousarray(y, dtype=np.float32))
+    agent.y = torch.from_numpy(y)
     is_focal = np.zeros(n, bool)
     is_focal[focal] = True
     agent.is_focal = torch.from_numpy(is_focal)

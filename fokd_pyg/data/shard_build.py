@@ -24,7 +24,7 @@ import numpy as np
 import torch
 
 from fokd_pyg.data.shard_codec import SCHEMA_VERSION, SHARD_FORMAT, encode_shard, pack_field
-from fokd_pyg.graph import _radius_edges, build_graph, scene_frame
+from fokd_pyg.graph import _radius_edges, agent_arrays, build_graph, scene_frame
 from fokd_pyg.scene import LANE_EDGE_TYPES, Scene
 
 __all__ = ["build_encoded_shard"]
@@ -134,7 +134,6 @@ class _Agents:
 
 
 def _agents(fields: _Fields, scenes: list[Scene], t_obs: int) -> _Agents:
-    cur = t_obs - 1
     count = len(scenes)
     frames = [scene_frame(s) for s in scenes]
     origin = np.stack([o for o, _ in frames])  # [S, 2] float64
@@ -162,24 +161,7 @@ def _agents(fields: _Fields, scenes: list[Scene], t_obs: int) -> _Agents:
     pos[~valid] = 0.0
 
     n = pos.shape[0]
-    padding = ~valid
-    hist_valid = valid[:, :t_obs]
-    no_future = padding[:, cur] | (hist_valid.sum(axis=1) < 2)
-    padding[no_future, t_obs:] = True
-    both = hist_valid[:, 1:] & hist_valid[:, :-1]
-    x = np.zeros((n, t_obs, 2), np.float32)
-    x[:, 1:] = np.where(both[..., None], pos[:, 1:t_obs] - pos[:, : t_obs - 1], 0.0)
-    bos = np.zeros((n, t_obs), bool)
-    bos[:, 0] = hist_valid[:, 0]
-    bos[:, 1:] = hist_valid[:, 1:] & ~hist_valid[:, :-1]
-    steps = np.arange(t_obs)
-    last = np.where(hist_valid, steps, -1).max(axis=1)
-    prev = np.where(hist_valid & (steps < last[:, None]), steps, -1).max(axis=1)
-    rows = np.arange(n)
-    head_vec = pos[rows, last] - pos[rows, np.maximum(prev, 0)]
-    heading = np.where(prev >= 0, np.arctan2(head_vec[:, 1], head_vec[:, 0]), 0.0)
-    y = pos[:, t_obs:] - pos[:, cur : cur + 1]
-    y[padding[:, t_obs:]] = 0.0
+    padding, x, bos, heading, y = agent_arrays(pos, valid, t_obs)
 
     # A row's index among its scene's kept agents; the focal and AV rows are kept (the
     # scene requires them observed at the current step).
@@ -202,9 +184,9 @@ def _agents(fields: _Fields, scenes: list[Scene], t_obs: int) -> _Agents:
         ("pos", pos[:, :t_obs]),
         ("padding_mask", padding),
         ("bos_mask", bos),
-        ("heading", heading.astype(np.float32)),
+        ("heading", heading),
         ("type", agent_type),
-        ("y", y.astype(np.float32, copy=False)),
+        ("y", y),
         ("is_focal", is_focal),
         ("is_av", is_av),
         ("is_scored", scored | is_focal),
