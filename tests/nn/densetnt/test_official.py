@@ -1,11 +1,14 @@
 """Parity with the official DenseTNT (Tsinghua-MARS-Lab/DenseTNT, branch main, commit
-a0e3b8a): shared random weights, one scene, ``official_padding=True``.
+a0e3b8a): shared random weights, batch size 1, ``official_padding=True``, on two synthetic
+and two real Argoverse 1 mini val scenes.
 
 The official Argoverse 1 model is built with the README's options, our weights are
 copied into the modules it runs, and both read the same vectors, lanes and sparse goals
 (ours, handed to the official code as its ``mapping``): the subgraph features, the lane
 features twice (subgraph, A2L), the global feature, the lane, sparse and dense goal
-log-probabilities, the dense goals and the training loss must agree.
+log-probabilities, the dense goals, the completion from the true goal and the training
+loss must agree; the encoder is compared in float64 too, where rounding cannot hide a
+difference.
 
 Needs the official sources: ``$DENSETNT_OFFICIAL`` (a checkout, its ``src`` folder
 inside) or the mirror the ``fetch`` tool writes; skipped without them.
@@ -24,7 +27,8 @@ import numpy as np
 import pytest
 import torch
 
-from fokd_pyg.graph import SceneGraph
+from fokd_pyg.data.registry import open_source
+from fokd_pyg.graph import SceneGraph, build_graph
 from fokd_pyg.nn.densetnt import DenseTNT
 from fokd_pyg.nn.densetnt.goals import sparse_goals
 from fokd_pyg.nn.densetnt.vectors import agent_vectors, focal_frame, lane_vectors
@@ -171,10 +175,39 @@ def test_parameter_count_of_the_official_model(official: types.SimpleNamespace) 
     assert sum(p.numel() for p in model.parameters()) == 1_052_225
 
 
-@pytest.mark.parametrize("scene", [0, 1])
-def test_parity_at_batch_size_one(official: types.SimpleNamespace, graphs, scene: int) -> None:
-    graph = graphs[scene]
-    assert bool((~graph["agent"].padding_mask[int(graph["agent"].focal_index), 20:]).all())
+@pytest.fixture(scope="module")
+def av1_graphs() -> list[SceneGraph]:
+    """Two real Argoverse 1 mini val scenes whose focal agent is observed to the end."""
+    try:
+        source = open_source("av1-mini:val", lane_edges=False)
+        len(source)
+    except FileNotFoundError as exc:
+        pytest.skip(f"Argoverse 1 mini val not found ({exc})")
+    out = []
+    for i in range(len(source)):
+        graph = build_graph(source[i])
+        focal = int(graph["agent"].focal_index)
+        if bool((~graph["agent"].padding_mask[focal, 20:]).all()):
+            out.append(graph)
+        if len(out) == 2:
+            return out
+    pytest.skip("no two val scenes with a fully observed focal future")
+
+
+def _recorded(module: torch.nn.Module, store: list[torch.Tensor]) -> None:
+    module.register_forward_hook(lambda m, i, o: store.append(o.detach().clone()))
+
+
+SCENES = ["synthetic-0", "synthetic-1", "av1-mini-0", "av1-mini-1"]
+
+
+def _scene(request: pytest.FixtureRequest, where: str) -> SceneGraph:
+    kind, index = where.rsplit("-", 1)
+    return request.getfixturevalue("graphs" if kind == "synthetic" else "av1_graphs")[int(index)]
+
+
+def _shared_models(official: types.SimpleNamespace) -> tuple[DenseTNT, torch.nn.Module]:
+    """Ours (``official_padding=True``) and the official model with our random weights."""
     torch.manual_seed(0)
     ours = DenseTNT(official_padding=True).train()
     theirs = official.vectornet.VectorNet(official.args).train()
@@ -184,6 +217,44 @@ def test_parity_at_batch_size_one(official: types.SimpleNamespace, graphs, scene
         assert key in state and state[key].shape == value.shape, (name, key)
         state[key] = value.clone()
     theirs.load_state_dict(state)
+    return ours, theirs
+
+
+@pytest.mark.parametrize("where", SCENES)
+def test_subgraph_parity_in_float64(
+    official: types.SimpleNamespace, request: pytest.FixtureRequest, where: str
+) -> None:
+    graph = _scene(request, where).clone()
+    for store in graph.stores:
+        for key, value in list(store.items()):
+            if isinstance(value, torch.Tensor) and value.is_floating_point():
+                store[key] = value.double()
+    default = torch.get_default_dtype()
+    torch.set_default_dtype(torch.float64)  # the official code makes its own tensors
+    try:
+        ours, theirs = (m.double() for m in _shared_models(official))
+        mapping, order = _mapping(ours, graph)
+        with torch.no_grad():
+            elements, lane_states = theirs.forward_encode_sub_graph(
+                [mapping], [mapping["matrix"]], [mapping["polyline_spans"]], torch.device("cpu"), 1
+            )
+            enc = ours._run(graph)[1]
+    finally:
+        torch.set_default_dtype(default)
+    n = len(order)
+    assert elements[0].dtype == enc.lane.dtype == torch.float64
+    assert torch.allclose(elements[0][:n], enc.agent[order], atol=1e-12, rtol=0)
+    assert torch.allclose(elements[0][n:], enc.lane, atol=1e-12, rtol=0)
+    assert torch.allclose(lane_states[0], enc.lane_states, atol=1e-12, rtol=0)
+
+
+@pytest.mark.parametrize("where", SCENES)
+def test_parity_at_batch_size_one(
+    official: types.SimpleNamespace, request: pytest.FixtureRequest, where: str
+) -> None:
+    graph = _scene(request, where)
+    assert bool((~graph["agent"].padding_mask[int(graph["agent"].focal_index), 20:]).all())
+    ours, theirs = _shared_models(official)
 
     mapping, order = _mapping(ours, graph)
     device = torch.device("cpu")
@@ -206,7 +277,9 @@ def test_parity_at_batch_size_one(official: types.SimpleNamespace, graphs, scene
         out, enc, scenes, _ = ours._run(graph)
     n = len(order)
     assert torch.allclose(elements[0][:n], enc.agent[order], atol=1e-5)
-    assert torch.allclose(elements[0][n:], enc.lane, atol=1e-5)
+    # One AV1 mini lane (3 vectors, padded to 20) differs by 7e-5 in float32: rounding,
+    # which the padded rows amplify; in float64 the two agree to 1e-14 (the test below).
+    assert torch.allclose(elements[0][n:], enc.lane, atol=1e-4, rtol=0)
     assert torch.allclose(lane_states[0], enc.lane_states, atol=1e-5)
     with torch.no_grad():
         inputs, _ = official.utils.merge_tensors(elements, device)
@@ -215,15 +288,36 @@ def test_parity_at_batch_size_one(official: types.SimpleNamespace, graphs, scene
     assert torch.allclose(hidden[0, 0], enc.graph.global_feature[focal], atol=1e-5)
 
     calls.clear()
+    lane_scores.clear()
+    ours_calls: list[tuple[torch.Tensor, torch.Tensor]] = []
+    goal_log_prob = ours.decoder.goal_log_prob
+
+    def ours_recording(goals, *args):
+        lp = goal_log_prob(goals, *args)
+        ours_calls.append((goals.detach().clone(), lp.detach().clone()))
+        return lp
+
+    ours.decoder.goal_log_prob = ours_recording  # type: ignore[method-assign]
+    theirs_completion: list[torch.Tensor] = []
+    ours_completion: list[torch.Tensor] = []
+    _recorded(theirs.decoder.complete_traj_decoder, theirs_completion)
+    _recorded(ours.decoder.complete_traj_decoder, ours_completion)
     loss, _, _ = theirs([mapping], device)
     ours_loss = ours.training_loss(graph)["loss"]
     scene = scenes[0]
     assert scene is not None
-    assert torch.allclose(lane_scores[0], scene.lane_log_prob, atol=1e-4)
+    assert torch.allclose(lane_scores[0], scene.lane_log_prob, atol=1e-5, rtol=0)
     (sparse_goals_, sparse_lp), (dense, dense_lp) = calls
-    assert torch.allclose(dense, scene.goals) and dense.shape[0] == scene.goals.shape[0]
-    assert torch.allclose(dense_lp, scene.goal_log_prob, atol=1e-4)
-    assert sparse_lp.shape[0] == sparse_goals_.shape[0]
+    (our_sparse, our_sparse_lp), (our_dense, _) = ours_calls
+    assert torch.equal(sparse_goals_.float(), our_sparse)  # the official scored ours
+    assert torch.allclose(sparse_lp, our_sparse_lp, atol=1e-5, rtol=0)
+    assert dense.shape == scene.goals.shape and torch.equal(dense.float(), scene.goals)
+    assert torch.equal(our_dense, scene.goals)
+    assert torch.allclose(dense_lp, scene.goal_log_prob, atol=1e-5, rtol=0)
+    # The official training completes only the true goal; ours also completes the K
+    # predicted goals first (the forward), then the true goal (the loss).
+    (theirs_traj,), ours_traj = theirs_completion, ours_completion[-1]
+    assert torch.allclose(theirs_traj.reshape(-1), ours_traj.reshape(-1), atol=1e-5, rtol=0)
     assert loss.item() == pytest.approx(ours_loss.item(), rel=1e-5, abs=1e-5)
 
     clean = DenseTNT().train()  # the clean padding is another function of the weights
