@@ -92,6 +92,9 @@ class Distiller(nn.Module):
         hidden_tap: Name of the student tap feeding the adjusted-scale head (None: the
             student's ``decoder_hidden_tap``).
         teacher_distribution: Law of the teacher's modes when ``teacher`` is None.
+        deterministic_teacher: The teacher predicts points, so output KD scores its
+            trajectories instead of samples (None: the teacher's ``deterministic_output``
+            declaration, False without one).
         targets: ``batch -> (y [N, T, 2], valid [N, T])``; see the module docstring.
         projector_dim: Hidden width of the projectors.
         init_variance: Initial ``d^2`` of the variance heads.
@@ -122,6 +125,7 @@ class Distiller(nn.Module):
         decoder_mode_dim: int = 1,
         hidden_tap: str | None = None,
         teacher_distribution: str | None = None,
+        deterministic_teacher: bool | None = None,
         targets: Callable[[Any], tuple[Tensor, Tensor]] | None = None,
         projector_dim: int | None = None,
         init_variance: float = 1.0,
@@ -139,6 +143,9 @@ class Distiller(nn.Module):
         self.lambda_fd = parse_schedule(paper_fd if lambda_fd is None else lambda_fd)
         self.lambda_od = parse_schedule(paper_od if lambda_od is None else lambda_od)
         self.student_distribution = distribution(student, "student")
+        if deterministic_teacher is None:
+            deterministic_teacher = bool(getattr(teacher, "deterministic_output", False))
+        self.deterministic_teacher = deterministic_teacher
         if teacher is not None:
             self.teacher_distribution = distribution(teacher, "teacher")
             teacher.requires_grad_(False)
@@ -195,6 +202,7 @@ class Distiller(nn.Module):
                 init_scale,
                 mode_kd,
                 mode_matching,
+                teacher_means=self.deterministic_teacher,
             )
         self._targets = targets
 

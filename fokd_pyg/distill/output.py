@@ -17,6 +17,11 @@ under the student's mode ``i`` mean ``mu_s`` with a training-only *adjusted* sca
 ``0.5 log 2 pi``, which change no gradient.) The term is the mean over samples, modes,
 coordinates and the valid future steps of all agents (``valid [N, T]``).
 
+A teacher that predicts points (``teacher_means=True``; a backbone declares it with
+``deterministic_output = True``, as LaneGCN does, whose scale is an add-on its
+trajectories do not depend on) is not sampled: its trajectories themselves are the one
+"sample" of each mode (``S = 1``, the teacher's scale unused), scored the same way.
+
 Classification term. ``CE(softmax(pi_t / tau), log_softmax(pi_s / tau))`` with
 ``tau = 0.5``, averaged over the agents with at least one valid future step (the same
 agents the prediction loss trains). No ``tau^2`` factor. ``mode_kd=False`` drops it
@@ -253,6 +258,8 @@ class OutputDistillation(nn.Module):
         mode_matching: ``"index"`` (mode ``i`` with mode ``i``, the method),
             ``"trajectory"`` (:func:`match_teacher_modes`) or ``"winner"`` (every teacher
             sample with its nearest student mode, :func:`~fokd_pyg.distill.winner.winner_kd`).
+        teacher_means: The teacher predicts points: score its trajectories themselves
+            (one per mode; ``num_samples`` and the teacher's scale unused).
     """
 
     def __init__(
@@ -268,6 +275,7 @@ class OutputDistillation(nn.Module):
         init_scale: float = 1.0,
         mode_kd: bool = True,
         mode_matching: str = "index",
+        teacher_means: bool = False,
     ) -> None:
         super().__init__()
         if mode_matching not in MODE_MATCHINGS:
@@ -282,6 +290,7 @@ class OutputDistillation(nn.Module):
         self.student_distribution = _check_distribution(student_distribution)
         self.num_samples, self.tau, self.mode_dim = num_samples, tau, mode_dim
         self.mode_kd, self.mode_matching = mode_kd, mode_matching
+        self.teacher_means = teacher_means
         self.scale_head = AdjustedScaleHead(hidden_dim, future_steps, num_modes, init_scale)
 
     def forward(
@@ -304,7 +313,8 @@ class OutputDistillation(nn.Module):
         value = hidden.value if isinstance(hidden, TapRecord) else hidden
         # A teacher cache may store a compact dtype (float16): compute in the student's.
         dtype = student_out["loc"].dtype
-        teacher_out = {k: teacher_out[k].detach().to(dtype) for k in ("loc", "scale", "pi")}
+        keys = ("loc", "pi") if self.teacher_means else ("loc", "scale", "pi")
+        teacher_out = {k: teacher_out[k].detach().to(dtype) for k in keys}
         for key in ("loc", "pi"):
             if student_out[key].shape != teacher_out[key].shape:
                 raise ValueError(
@@ -318,7 +328,8 @@ class OutputDistillation(nn.Module):
                 "pi": teacher_out["pi"].gather(1, perm),
                 **{
                     k: teacher_out[k].gather(1, perm[:, :, None, None].expand_as(teacher_out[k]))
-                    for k in ("loc", "scale")
+                    for k in keys
+                    if k != "pi"
                 },
             }
         scale = self.scale_head(value, self.mode_dim)
@@ -327,13 +338,16 @@ class OutputDistillation(nn.Module):
                 f"adjusted scale {list(scale.shape)} does not match student loc "
                 f"{list(student_out['loc'].shape)}"
             )
-        samples = sample_teacher(
-            teacher_out["loc"],
-            teacher_out["scale"],
-            self.teacher_distribution,
-            self.num_samples,
-            generator,
-        )
+        if self.teacher_means:
+            samples = teacher_out["loc"].unsqueeze(0)  # [1, N, K, T, 2]
+        else:
+            samples = sample_teacher(
+                teacher_out["loc"],
+                teacher_out["scale"],
+                self.teacher_distribution,
+                self.num_samples,
+                generator,
+            )
         if self.mode_matching == "winner":
             reg, cls = winner_kd(
                 student_out["loc"],

@@ -118,6 +118,33 @@ def test_output_distillation_by_hand() -> None:
     assert losses["loss"].item() == pytest.approx(1.0 + math.log(3))
 
 
+@pytest.mark.parametrize("matching", ["index", "trajectory", "winner"])
+def test_a_deterministic_teacher_is_scored_at_its_trajectories(matching: str) -> None:
+    # teacher_means: the teacher's trajectories are the one sample of each mode, so its
+    # scale (here wide, and absent) changes nothing; one "sample" whatever num_samples.
+    torch.manual_seed(0)
+    t_loc, s_loc = torch.randn(2, 3, 4, 2), torch.randn(2, 3, 4, 2)
+    pi_t, pi_s = torch.randn(2, 3), torch.randn(2, 3)
+    hidden, valid = torch.randn(2, 3, 5), torch.ones(2, 4, dtype=torch.bool)
+    student = {"loc": s_loc, "pi": pi_s}
+    ref = OutputDistillation(5, 4, teacher_distribution="gaussian",
+                             student_distribution="gaussian", mode_matching=matching)  # fmt: skip
+    points = OutputDistillation(5, 4, teacher_distribution="gaussian",
+                                student_distribution="gaussian", num_samples=8,
+                                mode_matching=matching, teacher_means=True)  # fmt: skip
+    points.load_state_dict(ref.state_dict())
+    exact = ref(
+        student, {"loc": t_loc, "scale": torch.zeros_like(t_loc), "pi": pi_t}, hidden, valid
+    )
+    for teacher in (
+        {"loc": t_loc, "scale": torch.full_like(t_loc, 50.0), "pi": pi_t},
+        {"loc": t_loc, "pi": pi_t},
+    ):
+        got = points(student, teacher, hidden, valid)
+        for key in ("reg", "cls", "loss"):
+            assert torch.allclose(got[key], exact[key]), (matching, key)
+
+
 def test_output_distillation_without_mode_kd_is_the_regression_term() -> None:
     kd = OutputDistillation(hidden_dim=3, future_steps=2, mode_kd=False)
     teacher = _outputs(2, 3, 2, 1.0, 0.0, torch.tensor([[5.0, 0.0, 0.0], [0.0, 5.0, 0.0]]))

@@ -111,6 +111,9 @@ class LaneGCN(nn.Module):
     """
 
     output_distribution = "gaussian"
+    #: LaneGCN predicts points: as a teacher, output KD scores its trajectories
+    #: themselves (the variance head's scale is not sampled from).
+    deterministic_output = True
     #: The map net's lane convolution runs over the lane -> lane edge types.
     reads_lane_edges = True
     distill_taps = ("global",)

@@ -111,3 +111,26 @@ def test_student_mode_k_is_distilled_towards_teacher_rank_k(
     steps = valid[:, None, :, None].expand_as(target)
     assert torch.allclose(target[steps], t_rank[steps], atol=1e-2)
     assert not torch.allclose(target[steps], t_head[steps], atol=1e-1)
+
+
+def test_output_kd_scores_the_teacher_trajectories_whatever_its_learnt_scale(
+    make_scene: Callable[..., Scene],
+    make_batch: Callable[..., object],
+    make_model: Callable[..., LaneGCN],
+) -> None:
+    """LaneGCN declares ``deterministic_output``: the teacher's trajectories are output
+    KD's targets, so a teacher with wide learnt scales gives the loss of one whose
+    scales are 1e-13 (its means), and the Distiller says so."""
+    batch = make_batch([make_scene(0), make_scene(1, num_agents=8)])
+    sharp, student = _sharp_teacher(make_model), make_model("mapless", seed=1)
+    wide = _sharp_teacher(make_model)
+    with torch.no_grad():
+        wide.variance_head.bias.fill_(3.0)  # scales of about 4 m
+    losses = []
+    for teacher in (sharp, wide):
+        distiller = Distiller.from_example(teacher, student, batch, num_samples=4)
+        assert distiller.deterministic_teacher
+        assert distiller.output_kd.teacher_means  # type: ignore[union-attr]
+        distiller.train()
+        losses.append(distiller(batch, generator=torch.Generator().manual_seed(0))["okd/reg"])
+    assert torch.allclose(losses[0], losses[1], rtol=1e-6)
