@@ -279,8 +279,7 @@ def compare(
         "loss_ours_scene_frame": float(scene_frame["loss"]),
         "margins_and_steps_official": [int(ref_loss["num_cls"]), int(ref_loss["num_reg"])],
         "margins_and_steps_ours": [int(scene_frame["num_cls"]), int(scene_frame["num_reg"])],
-        "loss_ours_agent_frames": float(loss["cls"] + loss["reg"]),
-        "loss_ours_with_scale_nll": float(loss["loss"]),
+        "loss_ours_agent_frames": float(loss["loss"]),
     }
 
 

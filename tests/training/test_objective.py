@@ -75,22 +75,13 @@ def test_predictor_of_unwraps_and_refuses_what_is_not_an_objective() -> None:
         predictor_of(nn.Linear(2, 2))
 
 
-def test_lanegcn_trains_with_its_own_loss_and_a_detached_scale_term() -> None:
+def test_lanegcn_trains_with_its_own_loss_only() -> None:
     torch.manual_seed(0)
     model, batch = build_backbone("lanegcn", "mapless"), _batch()
     out = model(batch)
     losses = PredictionObjective(model)(batch)
-    assert {"loss", "cls", "reg", "scale"} <= set(losses)
-    torch.testing.assert_close(losses["loss"], losses["cls"] + losses["reg"] + losses["scale"])
-    # the scale term reads the locations detached: it trains the variance branch (and the
-    # hidden features it reads), never the layers that output the locations
-    own = model.prediction_loss(out, batch)
-    reg_out = list(model.header.reg_out.parameters())
-    from_scale = torch.autograd.grad(own["scale"], [model.variance_head.weight, *reg_out],
-                                     retain_graph=True, allow_unused=True)  # fmt: skip
-    assert float(from_scale[0].abs().sum()) > 0
-    assert all(g is None or float(g.abs().sum()) == 0 for g in from_scale[1:])
-    from_total = torch.autograd.grad(own["loss"], reg_out, retain_graph=True)
-    from_lanegcn = torch.autograd.grad(own["cls"] + own["reg"], reg_out)
-    for total, lanegcn in zip(from_total, from_lanegcn, strict=True):
-        torch.testing.assert_close(total, lanegcn)
+    assert {"loss", "cls", "reg"} <= set(losses) and "scale" not in losses
+    torch.testing.assert_close(losses["loss"], losses["cls"] + losses["reg"])
+    # LaneGCN predicts points: its scale output is a constant that nothing trains
+    assert torch.equal(out["scale"], torch.ones_like(out["loc"]))
+    assert not out["scale"].requires_grad

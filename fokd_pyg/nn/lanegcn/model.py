@@ -3,11 +3,10 @@
 from __future__ import annotations
 
 import torch
-import torch.nn.functional as F
 from torch import Tensor, nn
 from torch_geometric.data import HeteroData
 
-from fokd_pyg.losses import agent_frame_targets, gaussian_nll, min_l2_mode
+from fokd_pyg.losses import agent_frame_targets
 from fokd_pyg.nn.contract import Recipe, check_input
 from fokd_pyg.nn.frames import to_agent_frame
 from fokd_pyg.nn.lanegcn.actor_net import ActorInputs, ActorNet, actor_inputs
@@ -49,19 +48,18 @@ class LaneGCN(nn.Module):
     no edge and their outputs are meaningless, masked by the targets). LaneGCN also drops
     actors farther than 100 m from the origin; here every agent is kept.
 
-    Scale: LaneGCN predicts points. ``variance_head`` (a ``Linear(D, 2 T)``, 7,740
-    parameters at ``D = 128``, ``T = 30``) reads each mode's hidden feature (the
-    ``decoder_hidden`` tap) and gives per-axis Gaussian standard deviations
-    ``ELU + 1 + min_scale`` read directly in the agent's frame, the same way for the
-    teacher and the student. It is trained by the library's Gaussian NLL (the loss of
-    :class:`~fokd_pyg.training.objective.PredictionObjective` and of the distiller's
-    prediction term); ``loc`` and ``pi`` do not depend on it, and it has no official
-    weights. LaneGCN's own loss, which trains only ``loc`` and ``pi``, is
-    :func:`~.loss.lanegcn_loss`.
+    Scale: LaneGCN predicts points, and so does this model: its loss is LaneGCN's own
+    (:class:`~.loss.LaneGCNLoss`), and its ``scale`` output is a constant 1 that only
+    fills the output contract (nothing reads it for LaneGCN). As a teacher it declares
+    ``deterministic_output``: output KD scores its trajectories themselves. The paper's
+    variance branch for Gaussian output KD is the distiller's training-only adjusted-scale
+    head on the student's ``decoder_hidden`` tap (the header's per-mode hidden
+    features; :class:`~fokd_pyg.distill.output.AdjustedScaleHead`), so the trained
+    networks are LaneGCN's architecture exactly.
 
     Parameters (official counts, ``D = 128``, ``K = 6``, ``T = 30``): teacher 3,701,161
     (actor net 422,720, map net 1,084,672, A2M 282,624, M2M 1,050,624, M2A 265,472,
-    A2A 265,472, header 329,577); mapless student 1,017,769; each plus the variance head.
+    A2A 265,472, header 329,577); mapless student 1,017,769.
 
     Input: a :class:`~fokd_pyg.graph.SceneGraph` or a batch of them (never modified). A
     scene may have lanes without lane -> lane edges, or no lane near an agent (empty
@@ -69,7 +67,7 @@ class LaneGCN(nn.Module):
     (:func:`~.lane_graph.check_lane_edges`). Output ``dict``:
 
     * ``loc [N, K, T_fut, 2]``: positions relative to the current one, agent frame;
-    * ``scale [N, K, T_fut, 2]``: Gaussian standard deviations (see above);
+    * ``scale [N, K, T_fut, 2]``: ones (see above);
     * ``pi [N, K]``: LaneGCN's mode scores (descending: modes are sorted).
 
     Taps (masks ``[N]``: agent observed at ``T_obs - 1``):
@@ -104,7 +102,6 @@ class LaneGCN(nn.Module):
         actor2map_dist: A2M radius (m).
         map2actor_dist: M2A radius (m).
         actor2actor_dist: A2A radius (m).
-        min_scale: Smallest standard deviation.
         lateral_edges: The lane convolution reads the ``left`` / ``right`` lane edges
             (LaneGCN); False leaves those relations empty, the same parameters, to
             measure what the lateral edges are worth.
@@ -112,7 +109,7 @@ class LaneGCN(nn.Module):
 
     output_distribution = "gaussian"
     #: LaneGCN predicts points: as a teacher, output KD scores its trajectories
-    #: themselves (the variance head's scale is not sampled from).
+    #: themselves (its constant scale is not sampled from).
     deterministic_output = True
     #: The map net's lane convolution runs over the lane -> lane edge types.
     reads_lane_edges = True
@@ -146,7 +143,6 @@ class LaneGCN(nn.Module):
         actor2map_dist: float = 7.0,
         map2actor_dist: float = 6.0,
         actor2actor_dist: float = 100.0,
-        min_scale: float = 1e-3,
         lateral_edges: bool = True,
     ) -> None:
         super().__init__()
@@ -156,7 +152,6 @@ class LaneGCN(nn.Module):
         self.num_scales = num_scales
         self.actor2map_dist, self.map2actor_dist = float(actor2map_dist), float(map2actor_dist)
         self.actor2actor_dist = float(actor2actor_dist)
-        self.min_scale = min_scale
         self.lateral_edges = bool(lateral_edges)
         self.actor_net = ActorNet(embed_dim)
         self.map_net: MapNet | None = None
@@ -171,7 +166,6 @@ class LaneGCN(nn.Module):
             self.m2a = M2A(embed_dim, embed_dim)
         self.a2a = A2A(embed_dim, embed_dim)
         self.header = Header(embed_dim, future_steps, num_modes)
-        self.variance_head = nn.Linear(embed_dim, 2 * future_steps)
         self.loss = LaneGCNLoss()
         self.tap_agent, self.tap_map, self.tap_global = Tap("agent"), Tap("map"), Tap("global")
         self.tap_decoder_hidden = Tap("decoder_hidden")
@@ -238,30 +232,16 @@ class LaneGCN(nn.Module):
         offset, score, hidden = self.header(actors)
         hidden = self.tap_decoder_hidden(hidden, mask)
         n = offset.shape[0]
-        scale = F.elu(self.variance_head(hidden)).view(offset.shape) + (1.0 + self.min_scale)
         loc = to_agent_frame(offset.reshape(n, -1, 2), data["agent"].heading).view(offset.shape)
-        return {"loc": loc, "scale": scale, "pi": score}
+        return {"loc": loc, "scale": torch.ones_like(loc), "pi": score}
 
     def prediction_loss(self, out: dict[str, Tensor], data: HeteroData) -> dict[str, Tensor]:
-        """LaneGCN's loss of an output of :meth:`forward` on ``data`` (smooth-L1 of the
-        best mode, max-margin classification, :class:`~fokd_pyg.nn.lanegcn.loss.LaneGCNLoss`)
-        plus the Gaussian NLL of that mode's steps under the variance branch with the
-        locations detached, so that the scale is learnt without pulling the locations
-        (the branch and the hidden features it reads get its gradient).
+        """LaneGCN's loss of an output of :meth:`forward` on ``data``: smooth-L1 of the
+        best mode and max-margin classification
+        (:class:`~fokd_pyg.nn.lanegcn.loss.LaneGCNLoss`).
 
         Returns:
-            ``{"loss", "cls", "reg", "scale"}`` scalars.
+            ``{"loss", "cls", "reg"}`` scalars.
         """
         y, valid = agent_frame_targets(data)
-        losses = self.loss(out, y, valid)
-        index, _ = min_l2_mode(out["loc"], y, valid)
-        rows = torch.arange(y.shape[0], device=y.device)
-        loc, scale = out["loc"][rows, index].detach(), out["scale"][rows, index]
-        element = gaussian_nll(loc[valid], scale[valid], y[valid])
-        scale_nll = element.mean() if element.numel() else scale.sum() * 0.0
-        return {
-            "loss": losses["loss"] + scale_nll,
-            "cls": losses["cls"],
-            "reg": losses["reg"],
-            "scale": scale_nll,
-        }
+        return self.loss(out, y, valid)

@@ -25,9 +25,8 @@ Key mapping (official -> here; ``{i}``, ``{j}``, ``{k}`` are indices kept as the
 * a leading ``module.`` (DDP) is removed, and a checkpoint dict with a ``state_dict``
   entry (as the official ``save_ckpt`` writes) is unwrapped.
 
-Here but not in the official model: ``variance_head.*`` (this library's Gaussian scale
-head), left as initialised. A mapless model has no ``map_net`` / ``a2m`` / ``m2m`` /
-``m2a``: their official weights are skipped.
+The two models have the same parameters. A mapless model has no ``map_net`` / ``a2m`` /
+``m2m`` / ``m2a``: their official weights are skipped.
 """
 
 from __future__ import annotations
@@ -45,9 +44,6 @@ __all__ = ["LoadResult", "load_official_state_dict", "local_to_official", "offic
 
 #: Modules of the map branch (absent from a mapless model).
 MAP_MODULES = ("map_net", "a2m", "m2m", "m2a")
-#: Keys here that the official model has no counterpart of.
-LOCAL_ONLY = ("variance_head.",)
-
 _RES = (
     ("bn1", "norm1"),
     ("bn2", "norm2"),
@@ -199,12 +195,10 @@ def _res_inverse(rest: str) -> str:
 
 def local_to_official(state_dict: Mapping[str, Tensor], num_scales: int = 6) -> dict[str, Tensor]:
     """The official ``state_dict`` of a :class:`~fokd_pyg.nn.lanegcn.LaneGCN` state dict
-    (inverse of :func:`official_to_local`; ``variance_head.*`` is dropped)."""
+    (inverse of :func:`official_to_local`)."""
     relations = relation_names(num_scales)
     out: dict[str, Tensor] = {}
     for key, value in state_dict.items():
-        if key.startswith(LOCAL_ONLY):
-            continue
         m = re.match(r"^(map_net\.conv|m2m)\.layers\.(\d+)\.(.+)$", key)
         if m is None:
             out[_plain_inverse(key)] = value
@@ -232,8 +226,8 @@ def load_official_state_dict(
         model: A :class:`~fokd_pyg.nn.lanegcn.LaneGCN` (teacher, or mapless student:
             the map branch's weights are then skipped).
         state_dict: Official keys -> tensors, or a checkpoint with a ``state_dict`` entry.
-        strict: Raise when a key of ``model`` (other than ``variance_head.*``) is not
-            filled, or an official key has no place in it.
+        strict: Raise when a key of ``model`` is not filled, or an official key has no
+            place in it.
 
     Returns:
         The :class:`LoadResult`.
@@ -253,7 +247,7 @@ def load_official_state_dict(
         k: v for k, v in incomplete.items() if k.split(".")[0] not in MAP_MODULES or k in own
     }
     unexpected = unknown + [k for k in mapped if k not in own]
-    missing = [k for k in own if k not in mapped and not k.startswith(LOCAL_ONLY)]
+    missing = [k for k in own if k not in mapped]
     if strict and (missing or unexpected):
         details = [f"missing {missing}"] if missing else []
         details += [f"unexpected {unexpected}"] if unexpected else []

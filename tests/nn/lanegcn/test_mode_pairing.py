@@ -33,17 +33,14 @@ def _head_order_loc(model: LaneGCN, batch: object) -> tuple[torch.Tensor, torch.
 
 def _sharp_teacher(make_model: Callable[..., LaneGCN]) -> LaneGCN:
     """A seeded teacher whose head ``k`` heads off 10 m in its own direction (angle
-    ``k * 60`` degrees, scene frame: distinct trajectories per head) and whose Gaussian
-    scales are all ``min_scale`` (1e-3): its samples are its means to within a
-    millimetre, so output KD's target is visibly its means."""
+    ``k * 60`` degrees, scene frame: distinct trajectories per head); output KD's
+    targets are its trajectories (LaneGCN is a deterministic teacher)."""
     teacher = make_model("map", seed=0)
     steps = torch.arange(1, 31, dtype=torch.float32).unsqueeze(1) / 3.0  # [T, 1]
     with torch.no_grad():
         for k, out in enumerate(teacher.header.reg_out):
             angle = torch.tensor(k * torch.pi / 3)
             out.bias.copy_((steps * torch.stack([angle.cos(), angle.sin()])).view(-1))
-        teacher.variance_head.weight.zero_()
-        teacher.variance_head.bias.fill_(-30.0)  # ELU(-30) + 1 = 9e-14
     return teacher
 
 
@@ -77,8 +74,8 @@ def test_student_mode_k_is_distilled_towards_teacher_rank_k(
     make_batch: Callable[..., object],
     make_model: Callable[..., LaneGCN],
 ) -> None:
-    """With teacher scales of 1e-3 and the adjusted scale at its initial 1, output KD's
-    regression term is ``mean((mu_t - mu_s)^2) / 2`` over the valid steps: it names the
+    """With the teacher's trajectories as targets and the adjusted scale at its initial 1,
+    output KD's regression term is ``mean((mu_t - mu_s)^2) / 2`` over the valid steps: it names the
     teacher trajectory each student mode is pulled towards."""
     batch = make_batch([make_scene(0), make_scene(1, num_agents=8)])
     teacher, student = _sharp_teacher(make_model), make_model("mapless", seed=1)
@@ -113,24 +110,21 @@ def test_student_mode_k_is_distilled_towards_teacher_rank_k(
     assert not torch.allclose(target[steps], t_head[steps], atol=1e-1)
 
 
-def test_output_kd_scores_the_teacher_trajectories_whatever_its_learnt_scale(
+def test_output_kd_scores_the_teacher_trajectories_not_samples(
     make_scene: Callable[..., Scene],
     make_batch: Callable[..., object],
     make_model: Callable[..., LaneGCN],
 ) -> None:
-    """LaneGCN declares ``deterministic_output``: the teacher's trajectories are output
-    KD's targets, so a teacher with wide learnt scales gives the loss of one whose
-    scales are 1e-13 (its means), and the Distiller says so."""
+    """LaneGCN declares ``deterministic_output``: the Distiller scores the teacher's
+    trajectories themselves, so the loss does not depend on the sampling seed or on
+    ``num_samples``."""
     batch = make_batch([make_scene(0), make_scene(1, num_agents=8)])
-    sharp, student = _sharp_teacher(make_model), make_model("mapless", seed=1)
-    wide = _sharp_teacher(make_model)
-    with torch.no_grad():
-        wide.variance_head.bias.fill_(3.0)  # scales of about 4 m
+    teacher, student = _sharp_teacher(make_model), make_model("mapless", seed=1)
     losses = []
-    for teacher in (sharp, wide):
-        distiller = Distiller.from_example(teacher, student, batch, num_samples=4)
+    for samples, seed in ((1, 0), (8, 1)):
+        distiller = Distiller.from_example(teacher, student, batch, num_samples=samples)
         assert distiller.deterministic_teacher
         assert distiller.output_kd.teacher_means  # type: ignore[union-attr]
         distiller.train()
-        losses.append(distiller(batch, generator=torch.Generator().manual_seed(0))["okd/reg"])
-    assert torch.allclose(losses[0], losses[1], rtol=1e-6)
+        losses.append(distiller(batch, generator=torch.Generator().manual_seed(seed))["okd/reg"])
+    assert torch.equal(losses[0], losses[1])

@@ -33,7 +33,6 @@ MODULE_COUNTS = {
     "a2a": 265_472,
     "header": 329_577,
 }
-VARIANCE_HEAD = 128 * 60 + 60
 
 
 def _count(module: torch.nn.Module) -> int:
@@ -44,9 +43,8 @@ def test_parameter_counts_are_the_official_ones() -> None:
     teacher, student = LaneGCN("map"), LaneGCN("mapless")
     for name, count in MODULE_COUNTS.items():
         assert _count(getattr(teacher, name)) == count, name
-    assert _count(teacher.variance_head) == VARIANCE_HEAD
-    assert _count(teacher) - VARIANCE_HEAD == 3_701_161
-    assert _count(student) - VARIANCE_HEAD == 1_017_769  # actor net + A2A + header
+    assert _count(teacher) == 3_701_161
+    assert _count(student) == 1_017_769  # actor net + A2A + header
     assert student.map_net is None and student.a2m is None and student.m2m is None
     assert student.m2a is None
 

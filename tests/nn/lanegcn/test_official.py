@@ -44,14 +44,13 @@ def _randomise(model: torch.nn.Module, seed: int) -> None:
 def test_local_official_round_trip(make_model: Callable[..., LaneGCN]) -> None:
     source, target = make_model(seed=1), make_model(seed=2)
     official = local_to_official(source.state_dict())
-    assert "map_net.fuse.pre5.3.weight" in official and "variance_head.weight" not in official
+    assert "map_net.fuse.pre5.3.weight" in official
     assert len(official) == 405
     ckpt = {"epoch": 36.0, "state_dict": {"module." + k: v for k, v in official.items()}}
     result = load_official_state_dict(target, ckpt)
     assert result.missing_keys == [] and result.unexpected_keys == []
     for key, value in source.state_dict().items():
-        if not key.startswith("variance_head."):
-            assert torch.equal(target.state_dict()[key], value), key
+        assert torch.equal(target.state_dict()[key], value), key
 
 
 def test_rgcn_weight_is_the_transposed_linear_weight(make_model: Callable[..., LaneGCN]) -> None:
