@@ -162,9 +162,36 @@ def _official_sample(
     return official.collate_fn([sample]), order
 
 
-def _parity_scenes(make_scene: Callable[..., Scene]) -> list[Scene]:
+def _av1_mini_scenes(official: types.SimpleNamespace, count: int = 2) -> list[Scene] | None:
+    """The first ``count`` Argoverse 1 mini val scenes (lane graph rebuilt) that the
+    official code takes as ours does: every actor observed now within its 100 m box, and
+    a successor path of 32 steps (without one the official map net returns no node).
+    None without the file."""
+    try:
+        source = open_source("av1-mini:val", lane_edges=True)
+        len(source)
+    except FileNotFoundError:
+        return None
+    out: list[Scene] = []
+    for i in range(min(len(source), 200)):
+        scene = source[i]
+        try:
+            _official_sample(official, build_graph(scene), scene)
+        except AssertionError:
+            continue
+        out.append(scene)
+        if len(out) == count:
+            break
+    return out
+
+
+def _parity_scenes(
+    official: types.SimpleNamespace, make_scene: Callable[..., Scene]
+) -> list[Scene]:
     synthetic = open_source("synthetic:scenes=1")
-    return [make_scene(0), make_scene(1, num_agents=8), synthetic[0]]
+    real = _av1_mini_scenes(official)
+    assert real is None or len(real) == 2, "Argoverse 1 mini gave no two parity scenes"
+    return [make_scene(0), make_scene(1, num_agents=8), synthetic[0], *(real or [])]
 
 
 @pytest.mark.slow
@@ -176,7 +203,7 @@ def test_parity_with_the_official_net(
     _randomise(net, 1)
     model = LaneGCN().eval()
     load_official_state_dict(model, net.state_dict())
-    for scene in _parity_scenes(make_scene):
+    for scene in _parity_scenes(official, make_scene):
         graph = build_graph(scene)
         batch, order = _official_sample(official, graph, scene)
         with torch.no_grad():
