@@ -14,8 +14,10 @@ code's preprocessing does: actor features by its own ``ArgoDataset.get_obj_feats
 the graph's scene-frame tracks (reference agent first), lane nodes from
 :func:`~fokd_pyg.nn.lanegcn.lane_graph.lane_nodes`, dilations by its ``dilated_nbrs``,
 targets from the graph (so both losses see the same agents and steps), batches by its
-``collate_fn``. The library's model builds its dilated relations and attention edges
-inside its forward, so they are timed on its side. Before timing, the official
+``collate_fn``. The library's graphs store its dilated relations, as a LaneGCN run
+builds them (``LaneGCN.graph_options()``, outside the timed region like the official
+preprocessing); its attention edges are built inside its forward, so they are timed on
+its side. Before timing, the official
 weights are loaded into the library's model and both are run on the first batch: the
 largest output and loss differences are recorded (the same work, not just the same
 size).
@@ -219,7 +221,7 @@ def load_scenes(spec: str, wanted: int, batch_size: int) -> tuple[list[Any], int
     source = open_source(spec)
     graphs, read = [], 0
     while len(graphs) < wanted and read < len(source):
-        graph = build_graph(source[read])
+        graph = build_graph(source[read], **LaneGCN.graph_options())
         read += 1
         if accepted(graph):
             graphs.append(graph)

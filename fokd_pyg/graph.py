@@ -29,7 +29,8 @@ Edge types: ``('lane', 'to', 'agent')`` and ``('proxy', 'to', 'agent')`` join a 
 every agent observed at the current step whose current position lies strictly closer
 than ``radius`` to the node's ``position``. The lane-graph relations
 (``successor``, ``predecessor``, ``left``, ``right``) become ``('lane', REL, 'lane')``
-edges, always present (empty where the source has none).
+edges, always present (empty where the source has none); with ``lane_dilations`` also
+the dilated successor relations ``('lane', 'successor_2', 'lane')``, ... (LaneGCN's).
 
 A proxy never links to its own agent: the agent's own track already reaches it through
 its temporal encoder, and the proxies stand in for the map the agent has *not* driven
@@ -47,6 +48,7 @@ import numpy as np
 import torch
 from torch_geometric.data import HeteroData
 
+from fokd_pyg.lane_dilations import dilated_relations, dilated_successor_types
 from fokd_pyg.scene import LANE_EDGE_TYPES, Scene
 
 __all__ = ["SceneGraph", "agent_arrays", "build_graph", "mapless", "scene_frame"]
@@ -130,6 +132,7 @@ def build_graph(
     with_proxies: bool = True,
     prune_lanes: bool = True,
     validate: bool = True,
+    lane_dilations: int = 0,
 ) -> SceneGraph:
     """Turn a scene into a :class:`SceneGraph` (see the module docstring for fields).
 
@@ -142,6 +145,10 @@ def build_graph(
         with_proxies: Build ``proxy`` nodes (the student's map substitute).
         prune_lanes: Drop lane segments that link to no agent.
         validate: Run :meth:`Scene.validate` first.
+        lane_dilations: With ``n > 1``, also store the patterns of the powers ``S^2 ..
+            S^(2^(n - 1))`` of the (kept) successor matrix as lane -> lane edge types
+            :func:`~fokd_pyg.lane_dilations.dilated_successor_types` (LaneGCN's dilated
+            relations, read instead of computed every forward); 0: none.
     """
     if radius <= 0:
         raise ValueError(f"radius must be positive, got {radius}")
@@ -168,6 +175,7 @@ def build_graph(
     agent_ok = valid[:, cur]
     if with_lanes:
         _lane_nodes(data, scene, origin, cos, sin, agent_cur, agent_ok, radius, prune_lanes)
+        _dilated_successors(data, lane_dilations)
     if with_proxies:
         _proxy_nodes(data, pos, valid, t_obs, proxy_stride, agent_cur, agent_ok, radius)
     return data
@@ -288,6 +296,16 @@ def _lane_nodes(
         _store(data, ("lane", rel, "lane")).edge_index = torch.from_numpy(
             np.ascontiguousarray(mapped)
         )
+
+
+def _dilated_successors(data: SceneGraph, num_scales: int) -> None:
+    """Store the powers of the graph's successor pattern (``lane_dilations``)."""
+    if num_scales < 2:
+        return
+    successor = data["lane", "successor", "lane"].edge_index
+    powers = dilated_relations(successor, data["lane"].num_nodes, num_scales)
+    for key, edges in zip(dilated_successor_types(num_scales), powers[1:], strict=True):
+        _store(data, key).edge_index = edges
 
 
 def _proxy_nodes(

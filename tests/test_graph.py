@@ -256,6 +256,22 @@ def test_lane_graph_edges_are_remapped_after_pruning() -> None:
     assert g["lane", "successor", "lane"].edge_index.tolist() == [[0], [1]]
 
 
+def test_lane_dilations_store_the_powers_of_the_kept_successor_pattern() -> None:
+    # a chain 0 -> 1 -> 2 -> 3 -> 4 of lanes near the agents, and a far lane 5 after 4
+    lanes = [(5.0 + 2.0 * i, 0.0) for i in range(5)] + [(-300.0, 0.0)]
+    scene = straight_scene(lanes)
+    scene.lane_edges = {"successor": np.array([[0, 1, 2, 3, 4], [1, 2, 3, 4, 5]])}
+    plain = build_graph(scene)
+    assert ("lane", "successor_2", "lane") not in plain.edge_types
+    g = build_graph(scene, lane_dilations=3)
+    assert g["lane"].num_nodes == 5
+    assert g["lane", "successor_2", "lane"].edge_index.tolist() == [[0, 1, 2], [2, 3, 4]]
+    assert g["lane", "successor_4", "lane"].edge_index.tolist() == [[0], [4]]
+    assert ("lane", "successor_8", "lane") not in g.edge_types
+    batch = next(iter(DataLoader([g, g], batch_size=2)))  # collated with node offsets
+    assert batch["lane", "successor_4", "lane"].edge_index.tolist() == [[0, 5], [4, 9]]
+
+
 def test_bad_arguments() -> None:
     with pytest.raises(ValueError, match="radius"):
         build_graph(straight_scene(), radius=0)

@@ -25,6 +25,7 @@ import torch
 
 from fokd_pyg.data.shard_codec import SCHEMA_VERSION, SHARD_FORMAT, encode_shard, pack_field
 from fokd_pyg.graph import _radius_edges, agent_arrays, build_graph, scene_frame
+from fokd_pyg.lane_dilations import dilated_relations, dilated_successor_types
 from fokd_pyg.scene import LANE_EDGE_TYPES, Scene
 
 __all__ = ["build_encoded_shard"]
@@ -82,13 +83,14 @@ def build_encoded_shard(
     with_proxies: bool = True,
     prune_lanes: bool = True,
     validate: bool = True,
+    lane_dilations: int = 0,
 ) -> dict[str, Any]:
     """``encode_shard([build_graph(scene, ...) for scene in scenes])``, built at once.
 
     Args:
         scenes: The shard's scenes (world frame).
-        radius, proxy_stride, with_lanes, with_proxies, prune_lanes, validate: As
-            :func:`~fokd_pyg.graph.build_graph`.
+        radius, proxy_stride, with_lanes, with_proxies, prune_lanes, validate,
+            lane_dilations: As :func:`~fokd_pyg.graph.build_graph`.
 
     Returns:
         The shard dict of :func:`~fokd_pyg.data.shard_codec.encode_shard`.
@@ -99,6 +101,7 @@ def build_encoded_shard(
         with_lanes=with_lanes,
         with_proxies=with_proxies,
         prune_lanes=prune_lanes,
+        lane_dilations=lane_dilations,
     )
     steps = {(s.historical_steps, s.positions.shape[1]) for s in scenes}
     if len(steps) != 1:  # none, or scenes of different lengths: graph by graph
@@ -114,7 +117,7 @@ def build_encoded_shard(
     fields = _Fields(len(scenes))
     agents = _agents(fields, scenes, t_obs)
     if with_lanes:
-        _lanes(fields, scenes, agents, radius, prune_lanes)
+        _lanes(fields, scenes, agents, radius, prune_lanes, lane_dilations)
     if with_proxies:
         _proxies(fields, agents, t_obs, proxy_stride, radius)
     return fields.shard()
@@ -214,7 +217,12 @@ def _current(agents: _Agents, i: int, cur: int) -> tuple[np.ndarray, np.ndarray]
 
 
 def _lanes(
-    fields: _Fields, scenes: list[Scene], agents: _Agents, radius: float, prune: bool
+    fields: _Fields,
+    scenes: list[Scene],
+    agents: _Agents,
+    radius: float,
+    prune: bool,
+    dilations: int,
 ) -> None:
     count = len(scenes)
     cur = scenes[0].historical_steps - 1
@@ -258,6 +266,15 @@ def _lanes(
             mapped = remap[offsets[i] + given]
             rel_edges.append(mapped[:, (mapped >= 0).all(axis=0)])
         _edge_field(fields, ("lane", rel, "lane"), rel_edges)
+        if rel == "successor":
+            successors = rel_edges
+    if dilations > 1:  # per scene, as build_graph: each scene's powers of its own S
+        powers = [
+            dilated_relations(torch.from_numpy(np.ascontiguousarray(e)), int(n), dilations)[1:]
+            for e, n in zip(successors, kept_sizes, strict=True)
+        ]
+        for k, key in enumerate(dilated_successor_types(dilations)):
+            _edge_field(fields, key, [p[k].numpy() for p in powers])
 
 
 def _edge_field(fields: _Fields, store: tuple[str, str, str], edges: list[np.ndarray]) -> None:

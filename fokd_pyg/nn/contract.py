@@ -32,7 +32,11 @@ Optionally a backbone declares ``reads_lane_edges = True`` (a class attribute; F
 when absent) when its forward reads the lane -> lane edge types (``successor``,
 ``predecessor``, ``left``, ``right``): a source whose lane graph is costly to derive
 (Argoverse 1 mini rebuilds it from the geometry) then derives it, and skips it for the
-backbones that never look at it (:func:`fokd_pyg.nn.registry.reads_lane_edges`).
+backbones that never look at it (:func:`fokd_pyg.nn.registry.reads_lane_edges`). It may
+also define a classmethod ``graph_options(**model_kwargs) -> dict`` of extra
+:func:`~fokd_pyg.graph.build_graph` arguments its runs' graphs are built with (LaneGCN:
+``lane_dilations``, its dilated lane relations stored with each graph;
+:func:`fokd_pyg.nn.registry.graph_options`).
 
 Optionally a backbone defines its own loss, used instead of the library's prediction
 loss (:func:`fokd_pyg.losses.prediction_loss`): ``prediction_loss(out, data) -> dict`` of

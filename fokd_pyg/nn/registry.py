@@ -22,6 +22,7 @@ __all__ = [
     "backbone_class",
     "build_backbone",
     "check_backbone_name",
+    "graph_options",
     "reads_lane_edges",
 ]
 
@@ -69,6 +70,14 @@ def reads_lane_edges(name: str) -> bool:
     """Whether backbone ``name`` reads the lane -> lane edge types (its class's optional
     ``reads_lane_edges`` declaration, :mod:`fokd_pyg.nn.contract`)."""
     return bool(getattr(backbone_class(name), "reads_lane_edges", False))
+
+
+def graph_options(name: str, model_kwargs: dict[str, Any] | None = None) -> dict[str, Any]:
+    """Graph-building arguments backbone ``name`` asks for (its class's optional
+    ``graph_options(**model_kwargs)`` classmethod, :mod:`fokd_pyg.nn.contract`), e.g.
+    LaneGCN's stored dilated lane relations; ``{}`` for most backbones."""
+    options = getattr(backbone_class(name), "graph_options", None)
+    return dict(options(**(model_kwargs or {}))) if options is not None else {}
 
 
 def build_backbone(name: str, input: str = "map", **overrides: Any) -> nn.Module:

@@ -13,7 +13,7 @@ from torch import nn
 from fokd_pyg.data.dataset import SceneGraphDataset
 from fokd_pyg.data.registry import open_source
 from fokd_pyg.data.source import FirstScenes, SceneSource
-from fokd_pyg.nn.registry import build_backbone, reads_lane_edges
+from fokd_pyg.nn.registry import build_backbone, graph_options, reads_lane_edges
 from fokd_pyg.training.config import TrainConfig
 from fokd_pyg.training.errors import UserError
 
@@ -82,7 +82,11 @@ def load_dataset(
     source = scenes_for(config, spec, label) if isinstance(spec, str) else spec
     if limit is not None:
         source = FirstScenes(source, limit)
-    graph_kwargs = {"radius": config.radius, "proxy_stride": config.proxy_stride}
+    graph_kwargs = {
+        "radius": config.radius,
+        "proxy_stride": config.proxy_stride,
+        **graph_options(config.backbone, config.model_kwargs),
+    }
     dataset: Any = SceneGraphDataset(
         source,
         config.cache_dir,

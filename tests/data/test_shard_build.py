@@ -49,6 +49,8 @@ def _one_by_one(scenes: list[Scene], **kwargs: Any) -> dict[str, Any]:
         {"prune_lanes": False},
         {"with_lanes": False},
         {"with_proxies": False},
+        {"lane_dilations": 4},
+        {"lane_dilations": 3, "prune_lanes": False},
     ],
 )
 def test_random_scenes_build_as_one_by_one(
@@ -83,6 +85,8 @@ def test_real_scenes_with_lane_graphs_build_as_one_by_one(shared_data: Path) -> 
     scenes = [source[i] for i in range(40)]
     assert sum(s.lane_edges["left"].shape[1] for s in scenes) > 0
     _assert_same_shard(build_encoded_shard(scenes), _one_by_one(scenes))
+    kwargs = {"lane_dilations": 6}
+    _assert_same_shard(build_encoded_shard(scenes, **kwargs), _one_by_one(scenes, **kwargs))
 
 
 def test_synthetic_scenes_build_as_one_by_one() -> None:

@@ -102,3 +102,17 @@ def test_a_run_opens_the_lane_graph_only_for_a_backbone_that_reads_it(shared_dat
     lanegcn = scenes_for(TrainConfig(backbone="lanegcn"), spec)
     assert "left" not in hivt[0].lane_edges
     assert lanegcn[0].lane_edges["left"].shape[1] > 0
+
+
+def test_a_lanegcn_run_builds_graphs_with_its_dilated_relations(tmp_path: Path) -> None:
+    from fokd_pyg.training.setup import load_dataset
+
+    def first(backbone: str, **model_kwargs: int):  # noqa: ANN202
+        config = TrainConfig(backbone=backbone, cache_dir=str(tmp_path), model_kwargs=model_kwargs)
+        return load_dataset("synthetic:scenes=2", config, progress=False)[0]
+
+    assert ("lane", "successor_32", "lane") in first("lanegcn").edge_types
+    fewer = first("lanegcn", num_scales=3).edge_types
+    assert ("lane", "successor_4", "lane") in fewer
+    assert ("lane", "successor_8", "lane") not in fewer
+    assert ("lane", "successor_2", "lane") not in first("hivt-64").edge_types

@@ -12,7 +12,11 @@ Relations. LaneGCN sums 14 relations: ``pre_k`` and ``suc_k`` at dilations ``2^k
 (``S[a, b] = 1`` when segment ``b`` follows segment ``a``, the graph's
 ``('lane', 'successor', 'lane')`` edges), ``pre_k`` lets each node read the node
 ``2^k`` steps *before* it (``A_pre = S^T``) and ``suc_k`` the node ``2^k`` steps *after*
-it, from the sparsity pattern of ``S^(2^k)`` (repeated squaring, :func:`dilated_relations`);
+it, from the sparsity pattern of ``S^(2^k)`` (repeated squaring, :func:`dilated_relations`;
+stored with the graph when it was built with ``lane_dilations``, :func:`successor_powers`).
+The names mean what they say, as in the official code, whose ``pre`` pairs are
+``u = idcs[1:]``, ``v = idcs[:-1]`` with ``u`` summing ``W feat[v]``: under ``pre`` a node
+reads the node before it (a three-lane chain test pins it);
 ``left`` / ``right`` let a node read its left / right neighbour. The graph's
 ``predecessor`` edges (the reverse of ``successor`` in every source of the library) are
 checked but not read: LaneGCN's ``pre`` relations are the transpose of its ``suc`` ones.
@@ -32,6 +36,7 @@ import torch
 from torch import Tensor
 from torch_geometric.data import HeteroData
 
+from fokd_pyg.lane_dilations import coalesce, dilated_relations, dilated_successor_types
 from fokd_pyg.scene import LANE_EDGE_TYPES, TurnDirection
 
 __all__ = [
@@ -44,6 +49,7 @@ __all__ = [
     "num_scenes",
     "relation_names",
     "scene_names",
+    "successor_powers",
 ]
 
 
@@ -147,44 +153,17 @@ def check_lane_edges(data: HeteroData) -> None:
         )
 
 
-def _coalesce(edge_index: Tensor, num_nodes: int) -> Tensor:
-    """Unique ``[2, E]`` pairs, sorted by source then target."""
-    size = max(num_nodes, 1)
-    keys = torch.unique(edge_index[0] * size + edge_index[1])
-    return torch.stack([keys // size, keys % size])
-
-
-def _square(edge_index: Tensor, num_nodes: int) -> Tensor:
-    """Pairs ``(a, c)`` with a path ``a -> b -> c`` in the coalesced ``edge_index``."""
-    src, dst = edge_index
-    degree = torch.bincount(src, minlength=num_nodes)
-    start = torch.cumsum(degree, 0) - degree  # first edge out of each node (sorted by src)
-    reps = degree[dst]  # edges leaving the end of each edge
-    total = int(reps.sum())
-    first = src.repeat_interleave(reps, output_size=total)
-    base = start[dst].repeat_interleave(reps, output_size=total)
-    offset = torch.arange(total, device=src.device)
-    offset = offset - (torch.cumsum(reps, 0) - reps).repeat_interleave(reps, output_size=total)
-    return _coalesce(torch.stack([first, dst[base + offset]]), num_nodes)
-
-
-def dilated_relations(edge_index: Tensor, num_nodes: int, num_scales: int) -> list[Tensor]:
-    """The sparsity patterns of ``A, A^2, A^4, ..., A^(2^(num_scales - 1))``.
-
-    Args:
-        edge_index: ``[2, E]`` pairs ``(a, b)`` with ``A[a, b] = 1`` (duplicates allowed).
-        num_nodes: Size of ``A``.
-        num_scales: How many powers.
-
-    Returns:
-        ``num_scales`` tensors ``[2, E_k]``: the pairs ``(a, c)`` where ``A^(2^k)[a, c] != 0``
-        (a path of exactly ``2^k`` edges from ``a`` to ``c``), unique, sorted by ``a`` then
-        ``c``. A block-diagonal ``A`` (a batch of scenes) gives the scenes' powers.
-    """
-    out = [_coalesce(edge_index, num_nodes)]
-    for _ in range(1, num_scales):
-        out.append(_square(out[-1], num_nodes))
-    return out
+def successor_powers(data: HeteroData, num_scales: int) -> list[Tensor]:
+    """The patterns of ``S, S^2, ..., S^(2^(num_scales - 1))`` of the successor matrix of
+    ``data``'s lanes (:func:`~fokd_pyg.lane_dilations.dilated_relations`): read from the
+    graph when it stores them (built with ``lane_dilations >= num_scales``), else
+    computed. Either way the same tensors."""
+    num = data["lane"].num_nodes or 0
+    successor = _edges(data, "successor")
+    stored = dilated_successor_types(num_scales)
+    if all(key in data.edge_types for key in stored):
+        return [coalesce(successor, num), *(data[key].edge_index for key in stored)]
+    return dilated_relations(successor, num, num_scales)
 
 
 def lane_relations(
@@ -205,12 +184,12 @@ def lane_relations(
     """
     num = data["lane"].num_nodes or 0
     index, types = [], []
-    for k, pairs in enumerate(dilated_relations(_edges(data, "successor"), num, num_scales)):
+    for k, pairs in enumerate(successor_powers(data, num_scales)):
         index += [pairs, pairs.flip(0)]
         types += [2 * k, 2 * k + 1]
     for r, relation in enumerate(("left", "right")):
         edges = _edges(data, relation)
-        index.append(_coalesce(edges, num).flip(0) if lateral else edges[:, :0])
+        index.append(coalesce(edges, num).flip(0) if lateral else edges[:, :0])
         types.append(2 * num_scales + r)
     edge_type = torch.cat(
         [

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from typing import Any
+
 import torch
 from torch import Tensor, nn
 from torch_geometric.data import HeteroData
@@ -113,6 +115,13 @@ class LaneGCN(nn.Module):
     deterministic_output = True
     #: The map net's lane convolution runs over the lane -> lane edge types.
     reads_lane_edges = True
+
+    @classmethod
+    def graph_options(cls, num_scales: int = 6, **_: Any) -> dict[str, Any]:
+        """Graphs built for LaneGCN store its dilated successor relations (``num_scales``
+        of them, :func:`~fokd_pyg.graph.build_graph`'s ``lane_dilations``)."""
+        return {"lane_dilations": num_scales}
+
     distill_taps = ("global",)
     decoder_hidden_tap = "decoder_hidden"
     #: The FOKD paper's LaneGCN weights: lambda_fd 10 and lambda_od 1, 0.01 and 0.001

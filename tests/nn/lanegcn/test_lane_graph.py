@@ -13,12 +13,14 @@ from torch_geometric.loader import DataLoader
 from torch_geometric.nn import RGCNConv
 
 from fokd_pyg.graph import build_graph
+from fokd_pyg.nn.lanegcn import LaneGCN
 from fokd_pyg.nn.lanegcn.lane_graph import (
     check_lane_edges,
     dilated_relations,
     lane_nodes,
     lane_relations,
     relation_names,
+    successor_powers,
 )
 from fokd_pyg.scene import Scene, TurnDirection
 
@@ -189,3 +191,29 @@ def test_edge_to_a_missing_node_is_refused_in_a_batch(make_scene: Callable[..., 
     )
     with pytest.raises(ValueError, match=r"scene 's2'.*'right'"):
         check_lane_edges(next(iter(DataLoader(graphs, batch_size=3))))
+
+
+def test_stored_dilations_are_read_and_give_the_same_outputs(
+    make_scene: Callable[..., Scene],
+    make_batch: Callable[..., object],
+    make_model: Callable[..., LaneGCN],
+) -> None:
+    """Graphs built with LaneGCN's ``graph_options`` store the powers of S; the model
+    reads them (they equal what it computes on the batch) and outputs the same."""
+    scenes = [make_scene(0), make_scene(1, num_agents=8), make_scene(2)]
+    options = LaneGCN.graph_options()
+    assert options == {"lane_dilations": 6}
+    plain, stored = make_batch(scenes), make_batch(scenes, **options)
+    assert ("lane", "successor_32", "lane") in stored.edge_types  # type: ignore[attr-defined]
+    assert ("lane", "successor_2", "lane") not in plain.edge_types  # type: ignore[attr-defined]
+    computed, read = successor_powers(plain, 6), successor_powers(stored, 6)  # type: ignore[arg-type]
+    assert len(read) == 6 and any(p.shape[1] for p in read[1:])
+    for a, b in zip(computed, read, strict=True):
+        assert torch.equal(a, b)
+    model = make_model("map")
+    with torch.no_grad():
+        out_plain, out_stored = model(plain), model(stored)
+    for key in ("loc", "pi"):
+        assert torch.equal(out_plain[key], out_stored[key]), key
+    # a model with more scales than stored computes them itself
+    assert len(successor_powers(stored, 7)) == 7  # type: ignore[arg-type]
