@@ -323,16 +323,27 @@ def main() -> None:
         subset = sorted(names) != sorted(BACKBONES)
         args.out = RESULTS.with_name(f"models_{'_'.join(names)}.json") if subset else RESULTS
     torch.set_num_threads(args.threads)
-    config = TrainConfig(data=args.data, cache_dir=args.cache_dir)
-    dataset = load_dataset(
-        args.data, config, limit=max(64, 32 * args.train_batches), progress=False
-    )
-    graphs = [dataset[i] for i in range(len(dataset))]
+
+    def graphs_for(backbone: str) -> list:
+        """The benchmark's scenes as a run of ``backbone`` builds them (LaneGCN: with the
+        rebuilt lane graph and its stored dilated relations)."""
+        config = TrainConfig(
+            data=args.data,
+            cache_dir=args.cache_dir,
+            backbone=backbone,
+            model_kwargs=args.model_kwargs,
+        )
+        limit = max(64, 32 * args.train_batches)
+        dataset = load_dataset(args.data, config, limit=limit, progress=False)
+        return [dataset[i] for i in range(len(dataset))]
+
+    graphs = graphs_for(names[0] if names else "hivt-64")
     agents = sum(g["agent"].num_nodes for g in graphs) / len(graphs)
     lanes = sum(g["lane"].num_nodes for g in graphs) / len(graphs)
     gflops_before = matmul_gflops()
     rows = []
     for name in names:
+        graphs = graphs_for(name)
         for input in ("map", "mapless"):
             row = bench_one(name, input, graphs, args)
             if args.official is not None and name.startswith("hivt-") and input == "map":

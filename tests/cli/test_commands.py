@@ -160,3 +160,32 @@ def test_densetnt_distils_from_the_cache_evaluates_both_objectives_and_plots_its
     plot = ["plot", "predictions", data, "--ckpt", str(teacher), "--ckpt", str(student)]
     assert main([*plot, "--out", str(png)]) == 0
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_lanegcn_trains_distils_from_the_cache_evaluates_and_plots(
+    tmp_path: Path, capsys: pytest.CaptureFixture
+) -> None:
+    import json
+
+    data = "synthetic:scenes=4"
+    common = ["--backbone", "lanegcn", "--data", data, *FAST]
+    common += ["--cache-dir", str(tmp_path / "cache")]
+    teacher = tmp_path / "teacher" / "last.pt"
+    assert main(["train", *common, "--input", "map", "--out", str(teacher.parent)]) == 0
+    args = ["distill", *common, "--teacher", str(teacher), "--cache-teacher"]
+    assert main([*args, "--out", str(tmp_path / "fokd")]) == 0
+    assert list((tmp_path / "cache" / "teacher").glob("*.pt"))
+    log = [json.loads(x) for x in (tmp_path / "fokd" / "log.jsonl").read_text().splitlines()]
+    assert any(row.get("train/okd", 0) > 0 for row in log), log
+    assert any(row.get("train/fkd", 0) > 0 for row in log), log
+    capsys.readouterr()
+    student = tmp_path / "fokd" / "last.pt"
+    ev = ["eval", "--data", data, "--ckpt", str(teacher), "--ckpt", str(student), "--json"]
+    assert main([*ev, "--quiet", "--cache-dir", str(tmp_path / "cache")]) == 0
+    rows = json.loads(capsys.readouterr().out)
+    assert set(rows) == {"teacher/last.pt", "fokd/last.pt"}
+    assert all(row["minFDE_6"] > 0 for row in rows.values())
+    png = tmp_path / "pred.png"
+    plot = ["plot", "predictions", data, "--ckpt", str(teacher), "--ckpt", str(student)]
+    assert main([*plot, "--out", str(png)]) == 0
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
