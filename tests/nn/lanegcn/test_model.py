@@ -14,6 +14,7 @@ from torch_geometric.loader import DataLoader
 
 from fokd_pyg.data.registry import open_source
 from fokd_pyg.distill import Distiller
+from fokd_pyg.distill.schedule import parse_schedule
 from fokd_pyg.graph import build_graph, mapless
 from fokd_pyg.losses import agent_frame_targets, prediction_loss
 from fokd_pyg.nn.contract import check_backbone
@@ -58,6 +59,9 @@ def test_registry_builds_and_checks_the_contract(input: str) -> None:
     assert cls.output_distribution == "gaussian"
     assert cls.distill_taps == ("global",) and cls.decoder_hidden_tap == "decoder_hidden"
     assert cls.paper_schedules == ("10,0.01@30", "1,0.001@30")
+    fd, od = (parse_schedule(spec) for spec in cls.paper_schedules)
+    assert [fd(e) for e in (0, 29, 30, 35)] == [10.0, 10.0, 0.01, 0.01]
+    assert [od(e) for e in (0, 29, 30, 35)] == [1.0, 1.0, 0.001, 0.001]
     assert {"default", "paper"} <= set(cls.recipes)
     assert (model.historical_steps, model.future_steps, model.num_modes) == (20, 30, 6)
 
