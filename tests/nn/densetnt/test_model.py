@@ -266,3 +266,30 @@ def test_the_goal_search_of_a_scene_does_not_depend_on_its_batch(graphs) -> None
     mine = int(graphs[1]["agent"].focal_index)
     torch.testing.assert_close(together["loc"][focal, :, -1], alone["loc"][mine, :, -1])
     torch.testing.assert_close(together["pi"][focal], alone["pi"][mine])
+
+
+@pytest.mark.parametrize("input", ["map", "mapless"])
+def test_recorded_taps_satisfy_the_decomposition_head_by_head(batch: Batch, input: str) -> None:
+    """On the taps a distiller reads: ``fusion^h = W_a^h agent^h + W_m^h map^h`` for each
+    head ``h`` (its ``D / H`` channels), with the weights of the same forward."""
+    from fokd_pyg.nn.densetnt import MaplessDenseTNT
+    from fokd_pyg.nn.densetnt.vectors import focal_frame
+
+    torch.manual_seed(1)
+    model = DenseTNT(optimiser_steps=5).eval() if input == "map" else MaplessDenseTNT().eval()
+    with torch.no_grad():
+        with TapRecorder(model, ["agent", "map", "fusion"]) as taps:
+            model(batch)
+        enc = model._run(batch)[1] if input == "map" else model.encoder(batch, focal_frame(batch))
+    weights_a, weights_m = enc.graph.agent_weight, enc.graph.map_weight  # [N, H]
+    heads = weights_a.shape[1]
+    assert heads == 2
+    f_g, f_a, f_m = (taps[k].value for k in ("fusion", "agent", "map"))
+    width = f_g.shape[1] // heads
+    for h in range(heads):
+        part = slice(h * width, (h + 1) * width)
+        rebuilt = weights_a[:, h, None] * f_a[:, part] + weights_m[:, h, None] * f_m[:, part]
+        torch.testing.assert_close(f_g[:, part], rebuilt, rtol=1e-5, atol=1e-6)
+    torch.testing.assert_close(weights_a + weights_m, torch.ones_like(weights_a))
+    # across heads the weights differ, so the whole feature is no single mixture
+    assert not torch.allclose(weights_a[:, 0], weights_a[:, 1])
