@@ -160,6 +160,24 @@ def test_densetnt_distils_from_the_cache_evaluates_both_objectives_and_plots_its
     plot = ["plot", "predictions", data, "--ckpt", str(teacher), "--ckpt", str(student)]
     assert main([*plot, "--out", str(png)]) == 0
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    # the distilled student exports as a plain mapless network that reloads as itself
+    from torch_geometric.loader import DataLoader
+
+    from fokd_pyg.data.registry import open_source
+    from fokd_pyg.graph import build_graph, mapless
+    from fokd_pyg.nn.densetnt import MaplessDenseTNT
+    from fokd_pyg.training.checkpoint import load_trained
+
+    exported = tmp_path / "student.safetensors"
+    assert main(["export", str(student), "--out", str(exported)]) == 0
+    (model, _), (again, config) = load_trained(student), load_trained(exported)
+    assert isinstance(again, MaplessDenseTNT) and config.input == "mapless"
+    assert sum(p.numel() for p in again.parameters()) < 382_073  # hidden_dim 32 here
+    graph = mapless(build_graph(open_source(data)[0]))
+    batch = next(iter(DataLoader([graph], batch_size=1)))
+    with torch.no_grad():
+        a, b = model.eval()(batch), again.eval()(batch)
+    assert all(torch.equal(a[k], b[k]) for k in ("loc", "scale", "pi"))
 
 
 def test_lanegcn_trains_distils_from_the_cache_evaluates_and_plots(
