@@ -94,6 +94,33 @@ def test_expected_min_fde_is_within_five_percent_of_brute_force() -> None:
     assert value.item() <= 1.05 * best
 
 
+def test_six_goals_on_a_small_map_are_within_five_percent_of_brute_force() -> None:
+    """K = 6 on the sparse goals of a two-lane fork (DenseTNT's own goal generation), with
+    a heat map peaked at both lane ends: the expected minFDE of the search against the
+    best of all 6-goal subsets of those goals."""
+    from fokd_pyg.nn.densetnt.goals import sparse_goals
+
+    straight = torch.stack([torch.zeros(6), torch.arange(0.0, 11.0, 2.0)], -1)  # (0, 0)..(0, 10)
+    turn = torch.tensor([[0.0, 10.0], [2.0, 11.5], [4.0, 12.8], [6.0, 14.0]])
+    points = torch.zeros(2, 6, 2)
+    points[0], points[1, :4] = straight, turn
+    mask = torch.tensor([[True] * 6, [True] * 4 + [False] * 2])
+    goals, _ = sparse_goals(points, mask, torch.zeros(2, dtype=torch.long))
+    ends = torch.tensor([[0.0, 10.0], [6.0, 14.0]])
+    mix = torch.tensor([0.6, 0.4])
+    density = (mix * torch.exp(-((goals[:, None] - ends) ** 2).sum(-1) / 8.0)).sum(-1)
+    probs = density / density.sum()
+    assert 12 <= goals.shape[0] <= 20
+    (found, _, value), (cells, weights) = _optimise(goals, probs, 6, 0.0, steps=400)
+    subsets = torch.tensor(list(itertools.combinations(range(goals.shape[0]), 6)))
+    best = min(
+        goal_set_value(goals[chunk], cells, weights, 0.0).min().item()
+        for chunk in subsets.split(2048)
+    )
+    assert value.item() == pytest.approx(goal_set_value(found, cells, weights, 0.0).item())
+    assert value.item() <= 1.05 * best
+
+
 def test_hit_mass_counts_samples_within_two_metres() -> None:
     points = torch.tensor([[0.0, 0.0], [2.0, 0.0], [2.5, 0.0]])
     weights = torch.tensor([0.2, 0.3, 0.5])
