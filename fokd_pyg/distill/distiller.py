@@ -334,7 +334,8 @@ class Distiller(nn.Module):
 
         Returns:
             ``loss`` (what to back-propagate), ``pred`` (``pred/reg``, ``pred/cls``),
-            ``fkd`` and ``fkd/<tap>``, ``okd`` (``okd/reg``, ``okd/cls``), and the weights
+            ``fkd`` and ``fkd/<tap>``, ``okd`` (``okd/reg``, ``okd/cls``; for a goal
+            heat-map teacher also ``okd/agents_without_goals``, a count), and the weights
             ``lambda_fd``/``lambda_od`` used.
         """
         teacher = self.run_teacher(batch) if teacher_outputs is None else teacher_outputs
@@ -371,6 +372,8 @@ class Distiller(nn.Module):
         if self.output_kd is not None:
             parts = self.output_kd(s_out, teacher["out"], s_taps[self.hidden_tap], valid, generator)
             losses["okd/reg"], losses["okd/cls"] = parts["reg"], parts["cls"]
+            if "agents_without_goals" in parts:  # goal heat maps: a count, logged
+                losses["okd/agents_without_goals"] = parts["agents_without_goals"]
             okd = parts["loss"]
         w_fd, w_od = self.lambda_fd(epoch), self.lambda_od(epoch)
         losses.update(

@@ -36,9 +36,10 @@ The loss, per target agent (:func:`goal_heatmap_kd`):
 
 and the batch loss is the mean over the target agents that have goals. A target agent
 without goals adds nothing; it is counted
-(:attr:`GoalHeatmapDistillation.agents_without_goals`) and reported with a
-:class:`GoalKDWarning`. A batch where no agent has goals gives a zero loss that is still
-connected to the student's graph.
+(:attr:`GoalHeatmapDistillation.agents_without_goals`), reported with a
+:class:`GoalKDWarning` and returned per batch as ``agents_without_goals`` (a training
+run's log has its mean per batch, ``train/okd/agents_without_goals``). A batch where no
+agent has goals gives a zero loss that is still connected to the student's graph.
 
 Defaults (the FOKD paper's for a goal-based teacher): ``top_n = 100``, with the
 teacher's ``paper_schedules`` for ``lambda_fd`` / ``lambda_od``.
@@ -335,4 +336,9 @@ class GoalHeatmapDistillation(nn.Module):
                 GoalKDWarning,
                 stacklevel=2,
             )
-        return {"reg": loss, "cls": loss.new_zeros(()), "loss": loss}
+        return {
+            "reg": loss,
+            "cls": loss.new_zeros(()),
+            "loss": loss,
+            "agents_without_goals": loss.new_tensor(float(lacking)),
+        }

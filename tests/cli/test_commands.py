@@ -141,6 +141,8 @@ def test_densetnt_distils_from_the_cache_evaluates_both_objectives_and_plots_its
     )
     log = [json.loads(x) for x in (tmp_path / "fokd" / "log.jsonl").read_text().splitlines()]
     assert any(row.get("train/okd", 0) > 0 for row in log), log
+    # every focal agent of the town has lanes near it: goals for all, and the log says so
+    assert [row["train/okd/agents_without_goals"] for row in log if "train/okd" in row] == [0.0]
     capsys.readouterr()
     rows = {}
     for objective in ("miss_rate", "min_fde"):

@@ -170,12 +170,12 @@ def test_an_agent_without_goals_gives_zero_and_a_counted_warning() -> None:
     with pytest.warns(GoalKDWarning, match="1 target agent"):
         out = kd({"loc": loc2, "scale": scale2}, _teacher_out([0, 0, 0], 2))
     assert out["loss"].item() == pytest.approx(HAND_LOSS, abs=1e-6)
-    assert kd.agents_without_goals == 1
+    assert kd.agents_without_goals == 1 and out["agents_without_goals"].item() == 1.0
     with pytest.warns(GoalKDWarning, match="2 target agent.*3 so far"):
         none = kd({"loc": loc2, "scale": scale2}, _teacher_out([], 2))
     assert none["loss"].item() == 0.0 and torch.isfinite(none["loss"])
     none["loss"].backward()  # connected, no NaN
-    assert kd.agents_without_goals == 3
+    assert kd.agents_without_goals == 3 and none["agents_without_goals"].item() == 2.0
     assert torch.isfinite(loc.grad).all()
 
 
