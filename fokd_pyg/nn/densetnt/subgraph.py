@@ -7,9 +7,9 @@ through two node MLPs and ``depth`` layers of::
 
 (2 heads, attention only among the vectors of one polyline), and the polyline feature is
 the max-pool of its vectors, ``[P, D]``. All polylines of a batch are processed at once
-as a dense ``[P, L_max, D]`` kernel with a mask: on real batches it runs 3.4 times as
-fast as the same attention as message passing over each polyline's complete graph
-(``benchmarks/densetnt_subgraph_kernels.py``, docs/performance.md).
+as a dense ``[P, L_max, D]`` kernel with a mask, which on real batches is faster than
+the same attention as message passing over each polyline's complete graph (measured by
+``benchmarks/densetnt_subgraph_kernels.py``; docs/performance.md).
 
 Padding (``pad_length``): the official code pads every polyline of a scene to the
 scene's longest one and lets the padded rows take part: they go through the MLPs (so
