@@ -18,8 +18,7 @@ under the student's mode ``i`` mean ``mu_s`` with a training-only *adjusted* sca
 coordinates and the valid future steps of all agents (``valid [N, T]``).
 
 A teacher that predicts points (``teacher_means=True``; a backbone declares it with
-``deterministic_output = True``, as LaneGCN does, whose scale is an add-on its
-trajectories do not depend on) is not sampled: its trajectories themselves are the one
+``deterministic_output = True``) is not sampled: its trajectories themselves are the one
 "sample" of each mode (``S = 1``, the teacher's scale unused), scored the same way.
 
 Classification term. ``CE(softmax(pi_t / tau), log_softmax(pi_s / tau))`` with
