@@ -29,19 +29,17 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import datetime
 import json
 import os
 import platform
 import statistics
-import sys
 import time
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import torch
-from results_file import commit_label, write_json
+from results_file import provenance, write_json
 
 from fokd_pyg.data.argoverse2 import load_scenario
 from fokd_pyg.data.source import data_root
@@ -215,12 +213,7 @@ def bench_av2_reader(repeats: int) -> dict[str, Any]:
 
 
 def _provenance() -> dict[str, Any]:
-    return {
-        "date": datetime.datetime.now(datetime.timezone.utc).strftime("%Y-%m-%d %H:%M UTC"),
-        "commit": commit_label(),
-        "command": " ".join(["python", *sys.argv]),
-        "load_1min": round(os.getloadavg()[0], 2),
-    }
+    return {**provenance(), "load_1min": round(os.getloadavg()[0], 2)}
 
 
 def main() -> None:

@@ -35,7 +35,6 @@ machine the ratios between worker counts are not final.
 from __future__ import annotations
 
 import argparse
-import datetime
 import io
 import json
 import os
@@ -50,7 +49,7 @@ from pathlib import Path
 from typing import Any
 
 import torch
-from results_file import commit_label, write_json
+from results_file import provenance, write_json
 from torch_geometric.loader import DataLoader
 
 from fokd_pyg.data.dataset import SceneGraphDataset
@@ -86,12 +85,10 @@ def load() -> list[float]:
     return [round(x, 2) for x in os.getloadavg()]
 
 
-def provenance(command: list[str]) -> dict[str, Any]:
-    """Date, commit (with a ``+dirty`` mark for uncommitted changes), command, machine."""
+def run_provenance(command: list[str]) -> dict[str, Any]:
+    """:func:`provenance` of ``command``, with the machine and torch's threads."""
     return {
-        "date": datetime.datetime.now(datetime.timezone.utc).strftime("%Y-%m-%d %H:%M UTC"),
-        "commit": commit_label(),
-        "command": " ".join(["python", *command]),
+        **provenance(command),
         "machine": f"{platform.machine()}, {os.cpu_count()} CPUs, torch {torch.__version__}",
         "torch_threads": torch.get_num_threads(),
     }
@@ -368,7 +365,7 @@ def main() -> None:
     parser.add_argument("--train-input", default="mapless", choices=["map", "mapless"])
     parser.add_argument("--out", type=Path, default=RESULTS)
     args = parser.parse_args()
-    info = provenance(sys.argv)
+    info = run_provenance(sys.argv)
     if args.mmap_train:
         key, part = "mmap_training", {**info, **bench_mmap_training(args)}
     else:

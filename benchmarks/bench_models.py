@@ -38,7 +38,6 @@ from __future__ import annotations
 
 import argparse
 import copy
-import datetime
 import json
 import platform
 import statistics
@@ -50,7 +49,7 @@ from itertools import cycle
 from pathlib import Path
 
 import torch
-from results_file import commit_label, write_json
+from results_file import provenance, write_json
 from torch import Tensor, nn
 from torch_geometric.loader import DataLoader
 
@@ -419,9 +418,7 @@ def main() -> None:
                 f"{v['train_speedup_raw']:.2f}x, {v['eval_b1_ratio_raw']:.2f}x)"
             )
     result = {
-        "date": datetime.datetime.now(datetime.timezone.utc).strftime("%Y-%m-%d %H:%M UTC"),
-        "commit": commit_label(),
-        "command": "python benchmarks/bench_models.py " + " ".join(sys.argv[1:]),
+        **provenance(),
         "machine": {
             "matmul_gflops": gflops,
             "threads": args.threads,

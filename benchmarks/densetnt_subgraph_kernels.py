@@ -20,7 +20,6 @@ Writes ``benchmarks/results/densetnt_subgraph_kernels.json``.
 from __future__ import annotations
 
 import argparse
-import datetime
 import math
 import statistics
 import sys
@@ -29,7 +28,7 @@ from pathlib import Path
 from typing import Any
 
 import torch
-from results_file import commit_label, write_json
+from results_file import provenance, write_json
 from torch import Tensor
 from torch_geometric.loader import DataLoader
 from torch_geometric.nn import MessagePassing
@@ -154,9 +153,7 @@ def main() -> None:
     vectors = sum(v.shape[0] for v, _, _ in inputs) / len(inputs)
     polys = sum(n for _, _, n in inputs) / len(inputs)
     result = {
-        "date": datetime.datetime.now(datetime.timezone.utc).strftime("%Y-%m-%d %H:%M UTC"),
-        "commit": commit_label(),
-        "command": "python benchmarks/densetnt_subgraph_kernels.py " + " ".join(sys.argv[1:]),
+        **provenance(),
         "what": "forward + backward of DenseTNT's 3-layer polyline subgraph on the agent and "
         "lane polylines of batches of 32 scenes: the dense per-polyline kernel against the "
         "same attention as MessagePassing over the complete graph of each polyline",

@@ -3,16 +3,18 @@ the code that produced it, and an atomic JSON write."""
 
 from __future__ import annotations
 
+import datetime
 import json
 import os
 import subprocess
+import sys
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
 from fokd_pyg.files import atomic_write
 
-__all__ = ["commit_label", "write_json"]
+__all__ = ["commit_label", "provenance", "write_json"]
 
 REPO = Path(__file__).resolve().parent.parent
 
@@ -30,6 +32,17 @@ def commit_label(paths: tuple[str, ...] = ("fokd_pyg", "benchmarks")) -> str:
     except (OSError, subprocess.CalledProcessError):
         return os.environ.get("FOKD_COMMIT", "unknown") + " (exported tree)"
     return head.stdout.strip() + ("+dirty" if dirty.stdout.strip() else "")
+
+
+def provenance(argv: list[str] | None = None) -> dict[str, Any]:
+    """When, from which code and by which command a result was made: ``date`` (UTC),
+    ``commit`` (:func:`commit_label`), ``command`` (``python`` and ``argv``, by default
+    this process's)."""
+    return {
+        "date": datetime.datetime.now(datetime.timezone.utc).strftime("%Y-%m-%d %H:%M UTC"),
+        "commit": commit_label(),
+        "command": " ".join(["python", *(sys.argv if argv is None else argv)]),
+    }
 
 
 def write_json(
