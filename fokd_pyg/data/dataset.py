@@ -66,8 +66,6 @@ when the process that started them is gone (killed), instead of building on.
 
 from __future__ import annotations
 
-import hashlib
-import io
 import json
 import multiprocessing as mp
 import os
@@ -81,7 +79,6 @@ from concurrent.futures.process import BrokenProcessPool
 from pathlib import Path
 from typing import Any
 
-import torch
 from torch_geometric.data import Dataset
 from tqdm import tqdm
 
@@ -100,14 +97,13 @@ from fokd_pyg.data.graph_cache_files import (
     cache_folder_name,
     cache_lock,
     mmap_threshold,
+    read_shard,
 )
 from fokd_pyg.data.shard_codec import (
     SCHEMA_VERSION,
     SHARD_FORMAT,
     DecodedShard,
-    decode_shard,
 )
-from fokd_pyg.data.shard_file import file_backed
 from fokd_pyg.data.source import SceneSource
 from fokd_pyg.files import LockHeld
 from fokd_pyg.graph import SceneGraph
@@ -298,21 +294,7 @@ class SceneGraphDataset(Dataset):
     ) -> DecodedShard | None:
         path = self.cache_dir / shard["file"]
         try:
-            size = path.stat().st_size
-            if size != shard["bytes"]:
-                raise ValueError(f"{size} bytes, manifest says {shard['bytes']}")
-            if self.mapped:  # mapped to find the tensors, then read with pread
-                content = file_backed(torch.load(path, mmap=True, weights_only=True), path)
-            elif verify:
-                payload = path.read_bytes()
-                if hashlib.sha1(payload).hexdigest() != shard["sha1"]:
-                    raise ValueError("checksum mismatch")
-                content = torch.load(io.BytesIO(payload), weights_only=True)
-            else:
-                content = torch.load(path, weights_only=True)
-            graphs = decode_shard(content, str(path))
-            if len(graphs) != shard["count"]:
-                raise ValueError(f"{len(graphs)} graphs, manifest says {shard['count']}")
+            graphs = read_shard(path, shard, self.mapped, verify)
         except Exception as exc:
             if warn:
                 warnings.warn(f"corrupt cache shard {path} ({exc}); rebuilding it", stacklevel=4)

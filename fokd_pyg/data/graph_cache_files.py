@@ -11,7 +11,8 @@
 * :func:`cache_lock`: the ``flock`` on ``root/.<folder>.lock`` that opening a cache
   holds, or none on a read-only file system when the cache is complete;
 * :func:`mmap_threshold`: the cache size above which shards are read on access instead
-  of loaded (also the teacher cache's, :mod:`fokd_pyg.distill.teacher_cache`).
+  of loaded (also the teacher cache's, :mod:`fokd_pyg.distill.teacher_cache`);
+* :func:`read_shard`: one shard file, checked against its manifest entry and decoded.
 
 The shards themselves, and how a cache is opened, checked and built:
 :mod:`fokd_pyg.data.dataset`.
@@ -22,6 +23,7 @@ from __future__ import annotations
 import errno
 import hashlib
 import inspect
+import io
 import json
 import os
 import re
@@ -30,12 +32,22 @@ from contextlib import ExitStack, contextmanager
 from pathlib import Path
 from typing import Any
 
-from fokd_pyg.data.shard_codec import SCHEMA_VERSION
+import torch
+
+from fokd_pyg.data.shard_codec import SCHEMA_VERSION, DecodedShard, decode_shard
+from fokd_pyg.data.shard_file import file_backed
 from fokd_pyg.data.source import SceneSource
 from fokd_pyg.files import OutputError, atomic_write, exclusive_lock
 from fokd_pyg.graph import build_graph
 
-__all__ = ["MANIFEST", "atomic_write_bytes", "cache_folder_name", "cache_lock", "mmap_threshold"]
+__all__ = [
+    "MANIFEST",
+    "atomic_write_bytes",
+    "cache_folder_name",
+    "cache_lock",
+    "mmap_threshold",
+    "read_shard",
+]
 
 #: The manifest file in a cache folder.
 MANIFEST = "manifest.json"
@@ -69,6 +81,41 @@ def atomic_write_bytes(path: Path, payload: bytes) -> None:
     """Write ``payload`` to ``path`` atomically (:func:`~fokd_pyg.files.atomic_write`)."""
     with atomic_write(path) as f:
         f.write(payload)
+
+
+def read_shard(
+    path: Path, entry: dict[str, Any], mapped: bool = False, verify: bool = True
+) -> DecodedShard:
+    """The graphs of the shard file ``path`` of manifest ``entry``.
+
+    Args:
+        path: The shard file.
+        entry: Its manifest entry (``bytes``, ``sha1``, ``count``).
+        mapped: Map the file to find the tensors, then read them on access
+            (:func:`~fokd_pyg.data.shard_file.file_backed`); the checksum is not read.
+        verify: Check the SHA-1 (a shard just written from the bytes it was taken of
+            need not be).
+
+    Raises:
+        ValueError: a size, checksum or graph count other than the entry's, or a file
+            that is no shard (and whatever reading a damaged file raises).
+    """
+    size = path.stat().st_size
+    if size != entry["bytes"]:
+        raise ValueError(f"{size} bytes, manifest says {entry['bytes']}")
+    if mapped:
+        content = file_backed(torch.load(path, mmap=True, weights_only=True), path)
+    elif verify:
+        payload = path.read_bytes()
+        if hashlib.sha1(payload).hexdigest() != entry["sha1"]:
+            raise ValueError("checksum mismatch")
+        content = torch.load(io.BytesIO(payload), weights_only=True)
+    else:
+        content = torch.load(path, weights_only=True)
+    graphs = decode_shard(content, str(path))
+    if len(graphs) != entry["count"]:
+        raise ValueError(f"{len(graphs)} graphs, manifest says {entry['count']}")
+    return graphs
 
 
 @contextmanager
