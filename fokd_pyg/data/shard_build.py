@@ -23,7 +23,13 @@ from typing import Any
 import numpy as np
 import torch
 
-from fokd_pyg.data.shard_codec import SCHEMA_VERSION, SHARD_FORMAT, encode_shard, pack_field
+from fokd_pyg.data.shard_codec import (
+    SCHEMA_VERSION,
+    SHARD_FORMAT,
+    encode_shard,
+    pack_field,
+    pack_values,
+)
 from fokd_pyg.graph import _radius_edges, agent_arrays, build_graph, scene_frame
 from fokd_pyg.lane_dilations import dilated_relations, dilated_successor_types
 from fokd_pyg.scene import LANE_EDGE_TYPES, Scene
@@ -46,7 +52,7 @@ class _Fields:
         (self.edges if isinstance(entry["store"], tuple) else self.nodes).append(entry)
 
     def items(self, store: StoreKey, attr: str, values: list[Any]) -> None:
-        self._add({"store": store, "attr": attr, "items": values})
+        self._add({"store": store, "attr": attr, **pack_values(values)})
 
     def tensor(self, store: StoreKey, attr: str, data: np.ndarray, sizes: np.ndarray) -> None:
         """``data`` concatenated along its first axis (the last for ``edge_index``)."""

@@ -4,9 +4,13 @@ plain dict of tensors (``torch.load(weights_only=True)``-safe).
 For every (store, attribute) the graphs' tensors are concatenated along their PyG
 ``__cat_dim__`` with offsets ``ptr [n + 1]`` (a few hundred tensors per shard instead of
 tens of thousands); int64 tensors whose values fit are stored as int32 and widened on
-load; strings and ints stay lists. A decoded field's ``data`` is a tensor or anything with
-its ``shape`` and ``narrow`` (a :class:`~fokd_pyg.data.shard_file.FileTensor`, read from
-the shard file on access).
+load. The per-graph values that are no tensors are stored as tensors too where they can
+be (:func:`pack_values`: ints as one ``int64 [n]``, strings as their UTF-8 bytes with
+offsets), and a field every graph has stores no presence flags: ``torch.load`` unpickles
+every Python object of a file one by one, and a shard of 256 graphs then holds some 40
+objects per field instead of several hundred. A decoded field's ``data`` is a tensor or
+anything with its ``shape`` and ``narrow`` (a :class:`~fokd_pyg.data.shard_file.FileTensor`,
+read from the shard file on access).
 """
 
 from __future__ import annotations
@@ -26,12 +30,15 @@ __all__ = [
     "decode_shard",
     "encode_shard",
     "pack_field",
+    "pack_values",
+    "unpack_values",
 ]
 
 #: Bump whenever the graph schema or the shard format changes: old caches are not read.
-SCHEMA_VERSION = 3
+SCHEMA_VERSION = 4
 SHARD_FORMAT = "fokd_pyg.scene_graph_shard"
 _INT32 = torch.iinfo(torch.int32)
+_INT64 = torch.iinfo(torch.int64)
 StoreKey = str | tuple[str, str, str] | None  # node type, edge type, or None (global)
 
 
@@ -53,7 +60,7 @@ def encode_shard(graphs: list[SceneGraph]) -> dict[str, Any]:
         entry: dict[str, Any] = {"store": store_key, "attr": attr}
         tensors = [v for v in values if isinstance(v, Tensor)]
         if not tensors:
-            entry["items"] = values
+            entry.update(pack_values(values))
         elif len(tensors) != len([v for v in values if v is not None]):
             raise TypeError(f"attribute {attr!r} of {store_key!r} mixes tensors and values")
         else:
@@ -101,7 +108,42 @@ def pack_field(data: Tensor, dim: int, sizes: list[int], present: list[bool]) ->
             data = data.to(torch.int32)
     ptr = torch.zeros(len(sizes) + 1, dtype=torch.int64)
     ptr[1:] = torch.tensor(sizes, dtype=torch.int64).cumsum(0)
-    return {"data": data, "dim": dim, "dtype": dtype, "ptr": ptr, "present": present}
+    flags = None if all(present) else torch.tensor(present, dtype=torch.bool)
+    return {"data": data, "dim": dim, "dtype": dtype, "ptr": ptr, "present": flags}
+
+
+def pack_values(values: list[Any]) -> dict[str, Any]:
+    """The stored form of one attribute's per-graph values that are no tensors: ints
+    (within int64) as ``{"ints": int64 [n]}``, strings as ``{"text": uint8 [bytes],
+    "text_ptr": int64 [n + 1]}`` (UTF-8, graph ``i``'s string at ``text_ptr[i]:text_ptr[i
+    + 1]``), anything else (``None`` among them, floats, mixed kinds) as ``{"items":
+    values}``. :func:`unpack_values` inverts it."""
+    if values and all(type(v) is int and _INT64.min <= v <= _INT64.max for v in values):
+        return {"ints": torch.tensor(values, dtype=torch.int64)}
+    if values and all(type(v) is str for v in values):
+        encoded = [v.encode() for v in values]
+        ptr = torch.zeros(len(values) + 1, dtype=torch.int64)
+        ptr[1:] = torch.tensor([len(b) for b in encoded], dtype=torch.int64).cumsum(0)
+        raw = b"".join(encoded)
+        text = (
+            torch.frombuffer(bytearray(raw), dtype=torch.uint8)
+            if raw
+            else torch.empty(0, dtype=torch.uint8)
+        )
+        return {"text": text, "text_ptr": ptr}
+    return {"items": values}
+
+
+def unpack_values(entry: dict[str, Any]) -> list[Any] | None:
+    """The per-graph values of a field stored by :func:`pack_values` (None when the
+    field holds tensors instead)."""
+    if "ints" in entry:
+        return entry["ints"].tolist()
+    if "text" in entry:
+        raw = entry["text"].numpy().tobytes()
+        ptr = entry["text_ptr"].tolist()
+        return [raw[a:b].decode() for a, b in zip(ptr[:-1], ptr[1:], strict=True)]
+    return entry.get("items")
 
 
 def decode_shard(shard: dict[str, Any], source: str = "<shard>") -> DecodedShard:
@@ -125,8 +167,19 @@ def decode_shard(shard: dict[str, Any], source: str = "<shard>") -> DecodedShard
             ptr = entry["ptr"] = entry["ptr"].tolist()
             if len(ptr) != count + 1 or ptr[-1] != entry["data"].shape[entry["dim"]]:
                 raise ValueError(f"{source}: offsets of {entry['attr']!r} do not match its data")
-        elif len(entry.get("items", entry.get("tensors")) or []) != count:
-            raise ValueError(f"{source}: {entry['attr']!r} has the wrong number of graphs")
+            flags = entry["present"]
+            entry["present"] = [True] * count if flags is None else flags.tolist()
+            if len(entry["present"]) != count:
+                raise ValueError(f"{source}: {entry['attr']!r} has the wrong number of flags")
+        else:
+            if "tensors" not in entry:
+                entry = {
+                    "store": entry["store"],
+                    "attr": entry["attr"],
+                    "items": unpack_values(entry),
+                }
+            if len(entry.get("items", entry.get("tensors")) or []) != count:
+                raise ValueError(f"{source}: {entry['attr']!r} has the wrong number of graphs")
         fields.append(entry)
     return DecodedShard(fields, count)
 

@@ -13,8 +13,9 @@ Offsets: ``torch.save`` writes an uncompressed zip whose ``<archive>/data/<key>`
 hold the storages, and ``torch.load(mmap=True)`` maps the whole file once, so a mapped
 tensor's address minus the mapping's start is its offset in the file. The start is found
 from the lowest storage address and the first data record, and every storage is checked
-to begin at a record. Everything else that is a tensor (offsets, empty fields, per-graph
-ragged tensors) is copied into memory, since any view of the mapping keeps it.
+to begin at a record. Everything else that is a tensor (offsets, flags, stored ints and
+strings, empty fields, per-graph ragged tensors) is copied into memory, since any view of
+the mapping keeps it.
 """
 
 from __future__ import annotations
@@ -129,6 +130,39 @@ def _record_offsets(path: Path) -> list[int]:
     return sorted(offsets)
 
 
+def _tensors(entry: dict[str, Any]) -> list[Tensor]:
+    """The tensors of a stored field, those in lists (ragged fields) included."""
+    found = []
+    for value in entry.values():
+        for item in value if isinstance(value, list) else [value]:
+            if isinstance(item, Tensor):
+                found.append(item)
+    return found
+
+
+def _copied(value: Any) -> Any:
+    """``value`` with its tensors (also those in a list) copied off the mapping."""
+    if isinstance(value, Tensor):
+        return value.clone()
+    if isinstance(value, list):
+        return [v.clone() if isinstance(v, Tensor) else v for v in value]
+    return value
+
+
+def _mapping_start(starts: set[int], offsets: list[int]) -> int | None:
+    """The address at which the file is mapped: the lowest storage address minus the
+    offset of the record it begins, tried from the first record on (records of empty
+    storages have no address to match); None when no choice puts every storage at a
+    record."""
+    records = set(offsets)
+    lowest = min(starts)
+    for offset in offsets:
+        base = lowest - offset
+        if {s - base for s in starts} <= records:
+            return base
+    return None
+
+
 def file_backed(content: dict[str, Any], path: Path) -> dict[str, Any]:
     """A shard dict loaded with ``torch.load(path, mmap=True)`` with the ``data`` tensor
     of every packed field replaced by a :class:`FileTensor` (see the module docstring);
@@ -139,24 +173,19 @@ def file_backed(content: dict[str, Any], path: Path) -> dict[str, Any]:
     """
     fields = content["fields"]
     packed = [i for i, e in enumerate(fields) if "data" in e and e["data"].numel() > 0]
+    mapped = [t for e in fields for t in _tensors(e) if t.numel() > 0]
     out = []
-    for entry in fields:  # what stays a tensor is copied: even an empty view holds the map
-        entry = dict(entry)
-        if "data" in entry and entry["data"].numel() == 0:
-            entry["data"] = torch.empty(entry["data"].shape, dtype=entry["data"].dtype)
-        if "ptr" in entry:
-            entry["ptr"] = entry["ptr"].clone()
-        if "tensors" in entry:
-            entry["tensors"] = [None if t is None else t.clone() for t in entry["tensors"]]
-        out.append(entry)
+    for i, entry in enumerate(fields):  # what stays a tensor is copied: any view holds the map
+        kept = {"data"} if i in packed else set()
+        out.append({k: v if k in kept else _copied(v) for k, v in entry.items()})
     if not packed:
         return {**content, "fields": out}
     offsets = _record_offsets(path)
-    starts = {int(fields[i]["data"].untyped_storage().data_ptr()) for i in packed}
     if not offsets:
         raise ValueError(f"{path}: no storage records")
-    base = min(starts) - offsets[0]
-    if not {s - base for s in starts} <= set(offsets):
+    starts = {int(t.untyped_storage().data_ptr()) for t in mapped}
+    base = _mapping_start(starts, offsets)
+    if base is None:
         raise ValueError(f"{path}: storages do not start at its records")
     shard = ShardFile(path)
     for i in packed:

@@ -11,7 +11,14 @@ import pytest
 import torch
 
 from fokd_pyg.data.registry import open_source
-from fokd_pyg.data.shard_codec import SCHEMA_VERSION, SHARD_FORMAT, decode_shard, encode_shard
+from fokd_pyg.data.shard_codec import (
+    SCHEMA_VERSION,
+    SHARD_FORMAT,
+    decode_shard,
+    encode_shard,
+    pack_values,
+    unpack_values,
+)
 from fokd_pyg.graph import SceneGraph, build_graph
 from fokd_pyg.scene import Scene
 
@@ -76,7 +83,45 @@ def test_tensors_are_concatenated_with_offsets_and_narrowed_to_int32(
     assert edges["dim"] == 1 and edges["dtype"] == "int64"
     assert edges["data"].dtype == torch.int32  # fits: stored narrow, widened on load
     assert decode_shard(shard)[1]["lane", "to", "agent"].edge_index.dtype == torch.int64
-    assert _entry(shard, None, "scene_id")["items"] == [g.scene_id for g in graphs]
+    assert unpack_values(_entry(shard, None, "scene_id")) == [g.scene_id for g in graphs]
+    assert x["present"] is None  # every graph has it: no flags stored
+
+
+def test_values_that_are_no_tensors_are_stored_as_tensors_where_they_can_be() -> None:
+    ints = pack_values([3, 0, -7])
+    assert set(ints) == {"ints"} and ints["ints"].dtype == torch.int64
+    text = pack_values(["av1-7", "", "straße/ü"])
+    assert set(text) == {"text", "text_ptr"} and text["text"].dtype == torch.uint8
+    assert text["text_ptr"].tolist() == [0, 5, 5, 5 + len("straße/ü".encode())]
+    for values in ([3, 0, -7], ["av1-7", "", "straße/ü"], ["", ""], [True, False], [1, None],
+                   [2**70, 1], [1.5, 2.0], [1, "a"], []):  # fmt: skip
+        stored = pack_values(values)
+        loaded = torch.load(_roundtrip(stored), weights_only=True)
+        assert unpack_values(loaded) == values and [type(v) for v in unpack_values(loaded)] == [
+            type(v) for v in values
+        ]
+    assert set(pack_values([True, False])) == {"items"}  # bools stay bools
+    assert set(pack_values([2**70, 1])) == {"items"}  # beyond int64
+
+
+def test_a_shard_holds_no_python_object_per_graph(random_scene: Callable[..., Scene]) -> None:
+    """``torch.load`` unpickles Python objects one by one: their number must not grow with
+    the graphs (only tensors do), and a field some graphs lack stores one flag tensor."""
+
+    def python_objects(x: Any) -> int:
+        if isinstance(x, dict):
+            return 1 + sum(python_objects(k) + python_objects(v) for k, v in x.items())
+        if isinstance(x, list | tuple):
+            return 1 + sum(python_objects(v) for v in x)
+        return 0 if isinstance(x, torch.Tensor) else 1
+
+    few = [build_graph(random_scene(seed)) for seed in range(3)]
+    many = [build_graph(random_scene(seed)) for seed in range(30)]
+    assert python_objects(encode_shard(few)) == python_objects(encode_shard(many))
+    some = [g.clone() for g in few]
+    some[1].extra = torch.arange(2)
+    flags = _entry(encode_shard(some), None, "extra")["present"]
+    assert flags.dtype == torch.bool and flags.tolist() == [False, True, False]
 
 
 def test_decoded_graphs_are_fresh_copies(graphs: list[SceneGraph]) -> None:
@@ -112,7 +157,7 @@ def _damaged(shard: dict[str, Any], change: Callable[[dict[str, Any]], None]) ->
         ),
         (lambda s: s.update(count=4), "('\\w+' has the wrong number|offsets of '\\w+' do not)"),
         (
-            lambda s: _entry(s, None, "scene_id").update(items=["a"]),
+            lambda s: _entry(s, None, "scene_id").update(text_ptr=torch.tensor([0, 1])),
             "'scene_id' has the wrong number of graphs",
         ),
     ],
