@@ -8,7 +8,10 @@ copied into the modules it runs, and both read the same vectors, lanes and spars
 features twice (subgraph, A2L), the global feature, the lane, sparse and dense goal
 log-probabilities, the dense goals, the completion from the true goal and the training
 loss must agree; the encoder is compared in float64 too, where rounding cannot hide a
-difference.
+difference. With the norms' scales and shifts random as well (a wrong norm key would then
+show), the continuous outputs are compared again; not the dense goal set there, since the
+150 best sparse goals then have near-ties at the cut (scores 1e-5 apart, the float32
+agreement) and either side may keep the other goal.
 
 Needs the official sources: ``$DENSETNT_OFFICIAL`` (a checkout, its ``src`` folder
 inside) or the mirror the ``fetch`` tool writes; skipped without them.
@@ -206,10 +209,19 @@ def _scene(request: pytest.FixtureRequest, where: str) -> SceneGraph:
     return request.getfixturevalue("graphs" if kind == "synthetic" else "av1_graphs")[int(index)]
 
 
-def _shared_models(official: types.SimpleNamespace) -> tuple[DenseTNT, torch.nn.Module]:
-    """Ours (``official_padding=True``) and the official model with our random weights."""
+def _shared_models(
+    official: types.SimpleNamespace, random_norms: bool = False
+) -> tuple[DenseTNT, torch.nn.Module]:
+    """Ours (``official_padding=True``) and the official model with our random weights
+    (the ``LayerNorm`` scales and shifts too with ``random_norms``; else 1 and 0)."""
     torch.manual_seed(0)
     ours = DenseTNT(official_padding=True).train()
+    if random_norms:
+        with torch.no_grad():
+            for module in ours.modules():
+                if isinstance(module, torch.nn.LayerNorm):
+                    module.weight.uniform_(0.5, 1.5)
+                    module.bias.uniform_(-0.2, 0.2)
     theirs = official.vectornet.VectorNet(official.args).train()
     state = theirs.state_dict()
     for name, value in ours.state_dict().items():
@@ -284,8 +296,7 @@ def test_parity_at_batch_size_one(
     with torch.no_grad():
         inputs, _ = official.utils.merge_tensors(elements, device)
         hidden = theirs.global_graph(inputs, torch.ones(1, inputs.shape[1], inputs.shape[1]))
-    focal = order[0]
-    assert torch.allclose(hidden[0, 0], enc.graph.global_feature[focal], atol=1e-5)
+    assert torch.allclose(hidden[0, :n], enc.graph.global_feature[order], atol=1e-5)
 
     calls.clear()
     lane_scores.clear()
@@ -325,3 +336,58 @@ def test_parity_at_batch_size_one(
     with torch.no_grad():
         clean_enc = clean._run(graph)[1]
     assert not torch.allclose(elements[0][n:], clean_enc.lane, atol=1e-2)
+
+
+@pytest.mark.parametrize("where", SCENES)
+def test_parity_with_random_norm_parameters(
+    official: types.SimpleNamespace, request: pytest.FixtureRequest, where: str
+) -> None:
+    graph = _scene(request, where)
+    ours, theirs = _shared_models(official, random_norms=True)
+    mapping, order = _mapping(ours, graph)
+    device = torch.device("cpu")
+    sparse_scores: list[torch.Tensor] = []
+    get_scores = theirs.decoder.get_scores
+
+    def recording(goals, *args):
+        scores = get_scores(goals, *args)
+        sparse_scores.append(scores.detach().clone())
+        return scores
+
+    theirs.decoder.get_scores = recording
+    lane_scores: list[torch.Tensor] = []
+    theirs.decoder.stage_one_decoder.register_forward_hook(
+        lambda m, i, o: lane_scores.append(torch.log_softmax(o.detach().squeeze(-1), -1))
+    )
+    ours_sparse: list[torch.Tensor] = []
+    goal_log_prob = ours.decoder.goal_log_prob
+
+    def ours_recording(goals, *args):
+        lp = goal_log_prob(goals, *args)
+        ours_sparse.append(lp.detach().clone())
+        return lp
+
+    ours.decoder.goal_log_prob = ours_recording  # type: ignore[method-assign]
+    theirs_completion: list[torch.Tensor] = []
+    ours_completion: list[torch.Tensor] = []
+    _recorded(theirs.decoder.complete_traj_decoder, theirs_completion)
+    _recorded(ours.decoder.complete_traj_decoder, ours_completion)
+    with torch.no_grad():
+        matrix, spans = [mapping["matrix"]], [mapping["polyline_spans"]]
+        elements, lane_states = theirs.forward_encode_sub_graph([mapping], matrix, spans, device, 1)
+        inputs, _ = official.utils.merge_tensors(elements, device)
+        hidden = theirs.global_graph(inputs, torch.ones(1, inputs.shape[1], inputs.shape[1]))
+        theirs([mapping], device)
+        _, enc, scenes, _ = ours._run(graph)
+        ours.training_loss(graph)
+    n = len(order)
+    assert torch.allclose(elements[0][:n], enc.agent[order], atol=1e-5)
+    assert torch.allclose(elements[0][n:], enc.lane, atol=1e-4, rtol=0)
+    assert torch.allclose(lane_states[0], enc.lane_states, atol=1e-5)
+    assert torch.allclose(hidden[0, :n], enc.graph.global_feature[order], atol=1e-5)
+    scene = scenes[0]
+    assert scene is not None
+    assert torch.allclose(lane_scores[0], scene.lane_log_prob, atol=1e-5, rtol=0)
+    assert torch.allclose(sparse_scores[0], ours_sparse[0], atol=1e-5, rtol=0)
+    (theirs_traj,), ours_traj = theirs_completion, ours_completion[-1]
+    assert torch.allclose(theirs_traj.reshape(-1), ours_traj.reshape(-1), atol=1e-5, rtol=0)
