@@ -122,9 +122,11 @@ def test_teacher_refuses_a_mapless_batch() -> None:
 
 
 def test_densetnt_distils_from_the_cache_evaluates_both_objectives_and_plots_its_heat_map(
-    tmp_path: Path, capsys: pytest.CaptureFixture
+    tmp_path: Path, capsys: pytest.CaptureFixture, monkeypatch: pytest.MonkeyPatch
 ) -> None:
     import json
+
+    import fokd_pyg.viz as viz
 
     data = "synthetic:scenes=4"
     small = ["--model-kwargs", '{"hidden_dim": 32, "optimiser_steps": 20, "restarts": 4}']
@@ -159,9 +161,21 @@ def test_densetnt_distils_from_the_cache_evaluates_both_objectives_and_plots_its
     wrong = ["eval", "--data", data, "--ckpt", str(student), "--goal-objective", "min_fde"]
     assert "no --ckpt is one" in fails(wrong, capsys)
     png = tmp_path / "pred.png"
+    drawn: list[tuple[int, object]] = []
+    draw_heatmap = viz._draw_heatmap
+
+    def recording(ax, origin, rot, goals, prob):  # type: ignore[no-untyped-def]
+        layer = draw_heatmap(ax, origin, rot, goals, prob)
+        drawn.append((len(goals), layer))
+        return layer
+
+    monkeypatch.setattr(viz, "_draw_heatmap", recording)
     plot = ["plot", "predictions", data, "--ckpt", str(teacher), "--ckpt", str(student)]
     assert main([*plot, "--out", str(png)]) == 0
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    # one heat map, the teacher's (the student has none), drawn as a layer of its goals
+    assert len(drawn) == 1 and drawn[0][0] > 0
+    assert drawn[0][1] is not None and drawn[0][1].get_label() == viz.HEATMAP_LABEL
     # the distilled student exports as a plain mapless network that reloads as itself
     from torch_geometric.loader import DataLoader
 

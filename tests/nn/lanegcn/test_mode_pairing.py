@@ -128,3 +128,27 @@ def test_output_kd_scores_the_teacher_trajectories_not_samples(
         distiller.train()
         losses.append(distiller(batch, generator=torch.Generator().manual_seed(seed))["okd/reg"])
     assert torch.equal(losses[0], losses[1])
+
+
+def test_the_classification_term_is_the_cross_entropy_of_the_scores_at_half_temperature(
+    make_scene: Callable[..., Scene],
+    make_batch: Callable[..., object],
+    make_model: Callable[..., LaneGCN],
+) -> None:
+    """``okd/cls`` of a LaneGCN pair is ``CE(softmax(pi_t / 0.5), log_softmax(pi_s / 0.5))``
+    of the header's rank-sorted scores, averaged over the agents with a valid future step."""
+    batch = make_batch([make_scene(0), make_scene(1, num_agents=8)])
+    teacher, student = _sharp_teacher(make_model), make_model("mapless", seed=1)
+    distiller = Distiller.from_example(teacher, student, batch)
+    assert distiller.output_kd is not None and distiller.output_kd.tau == 0.5  # type: ignore[union-attr]
+    distiller.train()
+    losses = distiller(batch, generator=torch.Generator().manual_seed(0))
+    with torch.no_grad():
+        pi_s, pi_t = student(batch)["pi"], teacher(batch)["pi"]
+    _, valid = distiller.targets(batch)
+    rows = valid.any(dim=-1)
+    ce = -(torch.softmax(pi_t / 0.5, -1) * torch.log_softmax(pi_s / 0.5, -1)).sum(-1)
+    want = float(ce[rows].mean())
+    assert abs(float(losses["okd/cls"].detach()) - want) < 1e-5 * max(1.0, want)
+    at_one = -(torch.softmax(pi_t, -1) * torch.log_softmax(pi_s, -1)).sum(-1)[rows].mean()
+    assert abs(float(at_one) - want) > 1e-3  # the temperature matters on these scores
