@@ -135,13 +135,18 @@ class DistillObjective(nn.Module):
         assert teacher is not None
         args = (teacher, dataset, list(self.distiller.feature_taps), self._cache["path"])
         device = next(teacher.parameters()).device
-        if dist.is_initialized() and dist.get_rank() != 0:
-            dist.barrier()
-            cache = build_teacher_cache(*args, self._cache["key"], device=device, progress=False)
-        else:
-            cache = build_teacher_cache(*args, self._cache["key"], device=device, progress=progress)
-            if dist.is_initialized():
+        forked = [device.index or 0] if device.type == "cuda" else []
+        # its loader draws a seed: the student's random stream is left as it was
+        with torch.random.fork_rng(devices=forked):
+            if dist.is_initialized() and dist.get_rank() != 0:
                 dist.barrier()
+                key = self._cache["key"]
+                cache = build_teacher_cache(*args, key, device=device, progress=False)
+            else:
+                key = self._cache["key"]
+                cache = build_teacher_cache(*args, key, device=device, progress=progress)
+                if dist.is_initialized():
+                    dist.barrier()
         self.teacher_cache = cache
         return TeacherAnnotated(dataset, cache, attach_rows=False)
 
@@ -249,22 +254,29 @@ def distill(
             if cfg.progress:
                 print(f"student initialised from the teacher: {done.summary()}")
         taps = options.taps or list(declared(teacher, "distill_taps", "teacher"))
-        example = next(iter(DataLoader(train_set, batch_size=min(4, len(train_set)))))
-        distiller = Distiller.from_example(
-            teacher,
-            student,
-            example.to(config.device),
-            feature_taps=taps if options.feature_kd else (),
-            feature_kd=options.feature_kd,
-            output_kd=options.output_kd,
-            variational=options.variational,
-            lambda_fd=fd,
-            lambda_od=od,
-            num_samples=options.num_samples,
-            tau=options.tau,
-            mode_kd=options.mode_kd,
-            mode_matching=options.mode_matching,
-        )
+        # The distiller's set-up (a loader's seed draw for its example batch, the example
+        # forward, in which dropout draws, its adapters' initialisation) leaves the random
+        # stream where the student's initialisation left it: the student then trains on
+        # the same batches' dropout masks as a plain run of its seed, and without KD it
+        # is that run, weight for weight.
+        device = torch.device(config.device)
+        with torch.random.fork_rng(devices=[device.index or 0] if device.type == "cuda" else []):
+            example = next(iter(DataLoader(train_set, batch_size=min(4, len(train_set)))))
+            distiller = Distiller.from_example(
+                teacher,
+                student,
+                example.to(config.device),
+                feature_taps=taps if options.feature_kd else (),
+                feature_kd=options.feature_kd,
+                output_kd=options.output_kd,
+                variational=options.variational,
+                lambda_fd=fd,
+                lambda_od=od,
+                num_samples=options.num_samples,
+                tau=options.tau,
+                mode_kd=options.mode_kd,
+                mode_matching=options.mode_matching,
+            )
         cache = None
         if options.cache_teacher:
             key = {

@@ -6,6 +6,7 @@ from dataclasses import replace
 from pathlib import Path
 
 import pytest
+import torch
 
 from fokd_pyg.training import TrainConfig, train
 from fokd_pyg.training.checkpoint import load_checkpoint, save_checkpoint
@@ -237,3 +238,32 @@ def test_compare_continues_from_exported_weights_of_its_teacher_and_mapless_runs
         compare(other, VAL, tmp_path / "x", log=lambda _: None, trained=weights)
     with pytest.raises(UserError, match="no such file"):
         check_trained(tmp_path / "none.safetensors", base, "teacher")
+
+
+@pytest.mark.parametrize(
+    ("backbone", "model_kwargs", "cached"),
+    [
+        ("hivt-64", {"embed_dim": 16, "num_global_layers": 1}, False),
+        ("hivt-64", {"embed_dim": 16, "num_global_layers": 1}, True),
+        ("densetnt", {"hidden_dim": 32}, True),
+        ("lanegcn", {}, True),
+    ],
+)
+def test_the_no_kd_control_is_the_mapless_run_weight_for_weight(
+    tmp_path: Path, backbone: str, model_kwargs: dict, cached: bool
+) -> None:
+    """A student distilled with neither feature nor output KD trains exactly the mapless
+    model of the same seed, with a live or a cached teacher: the distiller's set-up and
+    the cache's build draw no random number that the student's dropout would see (HiVT
+    has dropout), so the comparison's mapless run is also its no-KD control."""
+    base = _base(tmp_path, backbone=backbone, model_kwargs=model_kwargs, epochs=2, batch_size=4)
+    base = replace(base, data="synthetic:scenes=8,seed=0", threads=1)
+    chosen = {"no KD": VARIANTS["no KD"]}
+    options = {"cache_teacher": cached}
+    runs = compare(base, VAL, tmp_path / "runs", chosen, options, log=lambda _: None)
+    mapless = load_checkpoint(runs["mapless"]["ckpt"])["model"]
+    control = load_checkpoint(runs["no KD"]["ckpt"])["model"]
+    assert set(mapless) <= set(control)
+    assert all(torch.equal(mapless[k], control[k]) for k in mapless)
+    assert runs["no KD"]["metrics"] == runs["mapless"]["metrics"]
+    assert bool(list(Path(base.cache_dir).glob("teacher/*.pt"))) == cached  # the cache was built
