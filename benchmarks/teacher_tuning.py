@@ -14,7 +14,11 @@ chosen here does not overstate itself on it.
 
 Runs go to ``runs/teacher_tuning/<setting>`` (finished ones are reused, interrupted ones
 resume); the results to ``benchmarks/results/teacher_tuning_<tag>.json``, rewritten after
-every finished setting.
+every finished setting. A setting the file already holds for the same checkpoint (its
+SHA-1) and the same data is not evaluated again (the goal search makes a DenseTNT
+evaluation take many minutes), and the file keeps the settings this invocation does not
+name. ``train_seconds`` is the sum of the run's logged epoch times, so that a resumed run
+counts only its training.
 """
 
 from __future__ import annotations
@@ -32,6 +36,7 @@ from results_file import write_json
 from torch_geometric.loader import DataLoader
 
 from fokd_pyg.evaluate import focal_predictions
+from fokd_pyg.files import file_digest
 from fokd_pyg.metrics import ForecastMetrics
 from fokd_pyg.training.checkpoint import load_checkpoint, load_trained
 from fokd_pyg.training.setup import load_dataset
@@ -53,6 +58,16 @@ def parse_setting(text: str) -> dict[str, Any]:
 
 def run_name(setting: dict[str, Any]) -> str:
     return "_".join(f"{k}{v:g}" for k, v in sorted(setting.items()))
+
+
+def previous_settings(path: Path, results: dict[str, Any]) -> dict[str, Any]:
+    """The settings of the results file at ``path`` when it describes the same tuning
+    (data, tuning data, epochs, seed), else none."""
+    if not path.exists():
+        return {}
+    old = json.loads(path.read_text())
+    same = all(old.get(k) == results[k] for k in ("data", "tune_data", "epochs", "seed"))
+    return dict(old.get("settings", {})) if same else {}
 
 
 def finished(out: Path, epochs: int) -> bool:
@@ -127,14 +142,20 @@ def main() -> None:
         "seed": args.seed,
         "settings": {},
     }
+    results["settings"] = previous_settings(out_file, results)
     pending = list(settings)
-    running: dict[str, tuple[subprocess.Popen[bytes], float, dict[str, Any]]] = {}
+    running: dict[str, tuple[subprocess.Popen[bytes], dict[str, Any]]] = {}
 
-    def record(name: str, setting: dict[str, Any], seconds: float | None) -> None:
+    def record(name: str, setting: dict[str, Any]) -> None:
         out = args.runs / tag / name
-        entry = map_reliance(out / "last.pt", args.tune_data, args.cache_dir)
+        digest = file_digest(out / "last.pt")
+        entry = results["settings"].get(name, {})
+        if entry.get("checkpoint_sha1") != digest:
+            entry = map_reliance(out / "last.pt", args.tune_data, args.cache_dir)
         log = [json.loads(line) for line in (out / "log.jsonl").read_text().splitlines()]
+        seconds = sum(float(row.get("seconds", 0.0)) for row in log)
         entry.update(setting=setting, train_seconds=seconds, train_log=log)
+        entry["checkpoint_sha1"] = digest
         results["settings"][name] = entry
         write_json(out_file, results)
         print(
@@ -150,17 +171,17 @@ def main() -> None:
             name = run_name(setting)
             out = args.runs / tag / name
             if finished(out, setting.get("epochs", args.epochs)):
-                record(name, setting, None)
+                record(name, setting)
                 continue
             out.parent.mkdir(parents=True, exist_ok=True)
             process = subprocess.Popen(train_command(args, setting, out))
-            running[name] = (process, time.perf_counter(), setting)
-        for name, (process, started, setting) in list(running.items()):
+            running[name] = (process, setting)
+        for name, (process, setting) in list(running.items()):
             if process.poll() is not None:
                 del running[name]
                 if process.returncode != 0:
                     raise SystemExit(f"{name}: training failed (exit {process.returncode})")
-                record(name, setting, time.perf_counter() - started)
+                record(name, setting)
         time.sleep(5)
     print(f"wrote {out_file}")
 
