@@ -25,6 +25,7 @@ import sys
 import types
 from collections.abc import Iterator
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -201,6 +202,37 @@ def _recorded(module: torch.nn.Module, store: list[torch.Tensor]) -> None:
     module.register_forward_hook(lambda m, i, o: store.append(o.detach().clone()))
 
 
+def _recording(score: Any, store: list[tuple[torch.Tensor, torch.Tensor]]) -> Any:
+    """``score(goals, *args)`` that also appends ``(goals, scores)`` to ``store``."""
+
+    def wrapped(goals: torch.Tensor, *args: Any) -> torch.Tensor:
+        scores = score(goals, *args)
+        store.append((goals.detach().clone(), scores.detach().clone()))
+        return scores
+
+    return wrapped
+
+
+def _completions(
+    theirs: torch.nn.Module, ours: DenseTNT
+) -> tuple[list[torch.Tensor], list[torch.Tensor]]:
+    """The completion decoders' outputs of every forward from now on: official, ours."""
+    theirs_out: list[torch.Tensor] = []
+    ours_out: list[torch.Tensor] = []
+    _recorded(theirs.decoder.complete_traj_decoder, theirs_out)
+    _recorded(ours.decoder.complete_traj_decoder, ours_out)
+    return theirs_out, ours_out
+
+
+def _official_lane_scores(theirs: torch.nn.Module) -> list[torch.Tensor]:
+    """The official lane log-probabilities of every forward from now on."""
+    store: list[torch.Tensor] = []
+    theirs.decoder.stage_one_decoder.register_forward_hook(
+        lambda m, i, o: store.append(torch.log_softmax(o.detach().squeeze(-1), -1))
+    )
+    return store
+
+
 SCENES = ["synthetic-0", "synthetic-1", "av1-mini-0", "av1-mini-1"]
 
 
@@ -271,18 +303,8 @@ def test_parity_at_batch_size_one(
     mapping, order = _mapping(ours, graph)
     device = torch.device("cpu")
     calls: list[tuple[torch.Tensor, torch.Tensor]] = []
-    get_scores = theirs.decoder.get_scores
-
-    def recording(goals, *args):
-        scores = get_scores(goals, *args)
-        calls.append((goals.detach().clone(), scores.detach().clone()))
-        return scores
-
-    theirs.decoder.get_scores = recording
-    lane_scores: list[torch.Tensor] = []
-    theirs.decoder.stage_one_decoder.register_forward_hook(
-        lambda m, i, o: lane_scores.append(torch.log_softmax(o.detach().squeeze(-1), -1))
-    )
+    theirs.decoder.get_scores = _recording(theirs.decoder.get_scores, calls)
+    lane_scores = _official_lane_scores(theirs)
     with torch.no_grad():
         matrix, spans = [mapping["matrix"]], [mapping["polyline_spans"]]
         elements, lane_states = theirs.forward_encode_sub_graph([mapping], matrix, spans, device, 1)
@@ -301,18 +323,8 @@ def test_parity_at_batch_size_one(
     calls.clear()
     lane_scores.clear()
     ours_calls: list[tuple[torch.Tensor, torch.Tensor]] = []
-    goal_log_prob = ours.decoder.goal_log_prob
-
-    def ours_recording(goals, *args):
-        lp = goal_log_prob(goals, *args)
-        ours_calls.append((goals.detach().clone(), lp.detach().clone()))
-        return lp
-
-    ours.decoder.goal_log_prob = ours_recording  # type: ignore[method-assign]
-    theirs_completion: list[torch.Tensor] = []
-    ours_completion: list[torch.Tensor] = []
-    _recorded(theirs.decoder.complete_traj_decoder, theirs_completion)
-    _recorded(ours.decoder.complete_traj_decoder, ours_completion)
+    ours.decoder.goal_log_prob = _recording(ours.decoder.goal_log_prob, ours_calls)  # type: ignore[method-assign]
+    theirs_completion, ours_completion = _completions(theirs, ours)
     loss, _, _ = theirs([mapping], device)
     ours_loss = ours.training_loss(graph)["loss"]
     scene = scenes[0]
@@ -346,32 +358,12 @@ def test_parity_with_random_norm_parameters(
     ours, theirs = _shared_models(official, random_norms=True)
     mapping, order = _mapping(ours, graph)
     device = torch.device("cpu")
-    sparse_scores: list[torch.Tensor] = []
-    get_scores = theirs.decoder.get_scores
-
-    def recording(goals, *args):
-        scores = get_scores(goals, *args)
-        sparse_scores.append(scores.detach().clone())
-        return scores
-
-    theirs.decoder.get_scores = recording
-    lane_scores: list[torch.Tensor] = []
-    theirs.decoder.stage_one_decoder.register_forward_hook(
-        lambda m, i, o: lane_scores.append(torch.log_softmax(o.detach().squeeze(-1), -1))
-    )
-    ours_sparse: list[torch.Tensor] = []
-    goal_log_prob = ours.decoder.goal_log_prob
-
-    def ours_recording(goals, *args):
-        lp = goal_log_prob(goals, *args)
-        ours_sparse.append(lp.detach().clone())
-        return lp
-
-    ours.decoder.goal_log_prob = ours_recording  # type: ignore[method-assign]
-    theirs_completion: list[torch.Tensor] = []
-    ours_completion: list[torch.Tensor] = []
-    _recorded(theirs.decoder.complete_traj_decoder, theirs_completion)
-    _recorded(ours.decoder.complete_traj_decoder, ours_completion)
+    sparse_scores: list[tuple[torch.Tensor, torch.Tensor]] = []
+    theirs.decoder.get_scores = _recording(theirs.decoder.get_scores, sparse_scores)
+    lane_scores = _official_lane_scores(theirs)
+    ours_sparse: list[tuple[torch.Tensor, torch.Tensor]] = []
+    ours.decoder.goal_log_prob = _recording(ours.decoder.goal_log_prob, ours_sparse)  # type: ignore[method-assign]
+    theirs_completion, ours_completion = _completions(theirs, ours)
     with torch.no_grad():
         matrix, spans = [mapping["matrix"]], [mapping["polyline_spans"]]
         elements, lane_states = theirs.forward_encode_sub_graph([mapping], matrix, spans, device, 1)
@@ -388,6 +380,7 @@ def test_parity_with_random_norm_parameters(
     scene = scenes[0]
     assert scene is not None
     assert torch.allclose(lane_scores[0], scene.lane_log_prob, atol=1e-5, rtol=0)
-    assert torch.allclose(sparse_scores[0], ours_sparse[0], atol=1e-5, rtol=0)
+    assert torch.equal(sparse_scores[0][0].float(), ours_sparse[0][0])  # the same goals
+    assert torch.allclose(sparse_scores[0][1], ours_sparse[0][1], atol=1e-5, rtol=0)
     (theirs_traj,), ours_traj = theirs_completion, ours_completion[-1]
     assert torch.allclose(theirs_traj.reshape(-1), ours_traj.reshape(-1), atol=1e-5, rtol=0)
