@@ -140,7 +140,6 @@ def main() -> None:
         "tune_data": args.tune_data,
         "epochs": args.epochs,
         "seed": args.seed,
-        "settings": {},
     }
     results["settings"] = previous_settings(out_file, results)
     pending = list(settings)

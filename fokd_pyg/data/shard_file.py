@@ -172,7 +172,7 @@ def file_backed(content: dict[str, Any], path: Path) -> dict[str, Any]:
         ValueError: when the file's layout is not the one described above.
     """
     fields = content["fields"]
-    packed = [i for i, e in enumerate(fields) if "data" in e and e["data"].numel() > 0]
+    packed = {i for i, e in enumerate(fields) if "data" in e and e["data"].numel() > 0}
     mapped = [t for e in fields for t in _tensors(e) if t.numel() > 0]
     out = []
     for i, entry in enumerate(fields):  # what stays a tensor is copied: any view holds the map
@@ -188,7 +188,7 @@ def file_backed(content: dict[str, Any], path: Path) -> dict[str, Any]:
     if base is None:
         raise ValueError(f"{path}: storages do not start at its records")
     shard = ShardFile(path)
-    for i in packed:
+    for i in sorted(packed):
         data: Tensor = out[i]["data"]
         if not data.is_contiguous():
             raise ValueError(f"{path}: non-contiguous field {out[i]['attr']!r}")

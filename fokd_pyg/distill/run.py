@@ -135,15 +135,12 @@ class DistillObjective(nn.Module):
         assert teacher is not None
         args = (teacher, dataset, list(self.distiller.feature_taps), self._cache["path"])
         device = next(teacher.parameters()).device
-        forked = [device.index or 0] if device.type == "cuda" else []
-        # its loader draws a seed: the student's random stream is left as it was
-        with torch.random.fork_rng(devices=forked):
+        key = self._cache["key"]
+        with random_stream_kept(device):  # its loader draws a seed
             if dist.is_initialized() and dist.get_rank() != 0:
                 dist.barrier()
-                key = self._cache["key"]
                 cache = build_teacher_cache(*args, key, device=device, progress=False)
             else:
-                key = self._cache["key"]
                 cache = build_teacher_cache(*args, key, device=device, progress=progress)
                 if dist.is_initialized():
                     dist.barrier()
@@ -156,6 +153,13 @@ class DistillObjective(nn.Module):
             taps = self.distiller.feature_taps
             teacher = teacher_outputs_from_batch(batch, taps, self.teacher_cache)
         return self.distiller(batch, epoch, teacher_outputs=teacher)
+
+
+def random_stream_kept(device: torch.device) -> Any:
+    """A context in which random draws (CPU, and ``device``'s when it is a GPU) leave the
+    global generators as they were: distillation's own set-up then does not shift the
+    student's dropout masks away from those of a plain run of its seed."""
+    return torch.random.fork_rng(devices=[device.index or 0] if device.type == "cuda" else [])
 
 
 def _schedules(options: DistillOptions, teacher: nn.Module) -> tuple[Any, Any]:
@@ -259,8 +263,7 @@ def distill(
         # stream where the student's initialisation left it: the student then trains on
         # the same batches' dropout masks as a plain run of its seed, and without KD it
         # is that run, weight for weight.
-        device = torch.device(config.device)
-        with torch.random.fork_rng(devices=[device.index or 0] if device.type == "cuda" else []):
+        with random_stream_kept(torch.device(config.device)):
             example = next(iter(DataLoader(train_set, batch_size=min(4, len(train_set)))))
             distiller = Distiller.from_example(
                 teacher,
